@@ -1,0 +1,220 @@
+"""Firmware of one CiA 402 wheel drive in cyclic synchronous torque mode.
+
+What a servo drive on an AGV does, at the level the master can observe: NMT with boot-up and
+heartbeat, an expedited SDO server over its object dictionary (wheel_drive.eds), the 402 state
+machine, RPDO1 latched on SYNC, TPDO1 on every SYNC, TPDO2 on statusword change and event timer,
+torque and speed limits, encoder quantisation, a quick-stop ramp and a spring-applied brake, EMCY on
+faults, and a SYNC watchdog (a drive whose master falls silent stops by itself).
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+
+from firmware_sim.cia402_state_machine import Cia402StateMachine
+from firmware_sim.device_bus import DeviceBus
+from firmware_sim.nmt_slave import NmtSlave
+from firmware_sim.object_store import ObjectStore, SdoAbortError
+from firmware_sim.sdo_server import SdoServer
+from firmware_sim.wheel_port import WheelPort
+from interfaces.can import layout
+from interfaces.can.canopen_protocol import EmcyCode, NmtState, SdoAbortCode
+from interfaces.can.cia402 import MODE_CYCLIC_SYNC_TORQUE, DriveState, encode_statusword
+from interfaces.vehicle import DriveSpec
+
+_EMCY = struct.Struct("<HB5s")
+SYNC_TIMEOUT_US = 50_000  # ten missed SYNCs at 200 Hz
+QUICK_STOP_DONE_RAD_S = 0.1  # below this the ramp hands over to the holding brake
+_COMMUNICATION_INDICES = range(0x1000, 0x2000)
+_APPLICATION_INDICES = range(0x2000, 0x10000)
+
+
+class WheelDriveNode:
+    def __init__(self, node_id: int, spec: DriveSpec, port: WheelPort, boot_delay_us: int = 50_000) -> None:
+        self.node_id = node_id
+        self.name = f"drive{node_id}"
+        self.spec = spec
+        self.port = port
+        self.store = ObjectStore(layout.drive_object_dictionary(node_id))
+        self.store.set_local(0x6076, 0, round(spec.rated_torque_nm * 1000))
+        self.store.set_local(0x608F, 1, spec.encoder_counts_per_rev)
+        self.store.on_write(self._check_write)
+        self._defaults_hw = (round(spec.rated_torque_nm * 1000), spec.encoder_counts_per_rev)
+        self.sm = Cia402StateMachine()
+        self.nmt = NmtSlave(node_id, self._send_heartbeat, self._reset)
+        self.nmt.power_on(boot_delay_us)
+        self._bus: DeviceBus | None = None
+        self._sdo = SdoServer(self.store, lambda d: self._send(layout.COB_SDO_TX_BASE + node_id, d))
+        self._rpdo = layout.rpdo1()
+        self._tpdo1 = layout.tpdo1()
+        self._tpdo2 = layout.tpdo2()
+        self._pending_rpdo: tuple[int, int] | None = None
+        self._last_sync_us: int | None = None
+        self._last_sample: tuple[int, int] | None = None  # (time_us, position counts)
+        self._last_tpdo2: bytes | None = None
+        self._next_tpdo2_us = 0
+        self.crashed = False
+        self.fault_code = EmcyCode.NO_ERROR
+        self.syncs_seen = 0
+        self._now_us = 0
+
+    # -- wiring ---------------------------------------------------------------------------------
+    def attach(self, bus: DeviceBus) -> None:
+        self._bus = bus
+        nid = self.node_id
+        bus.subscribe(layout.COB_NMT, self._on_nmt)
+        bus.subscribe(layout.COB_SYNC, self._on_sync)
+        bus.subscribe(layout.COB_RPDO1_BASE + nid, self._on_rpdo)
+        bus.subscribe(layout.COB_SDO_RX_BASE + nid, self._on_sdo)
+
+    def _send(self, cob_id: int, data: bytes) -> None:
+        if self._bus is not None and not self.crashed:
+            self._bus.send(cob_id, data)
+
+    def _send_heartbeat(self, data: bytes) -> None:
+        self._send(layout.COB_HEARTBEAT_BASE + self.node_id, data)
+
+    # -- faults a bench can inject --------------------------------------------------------------
+    def crash(self) -> None:
+        """The drive's MCU stops: no frames, no answers, power stage off, brake engaged."""
+        self.crashed = True
+        self.port.motor_torque_nm = 0.0
+        self.port.brake_engaged = True
+
+    def inject_fault(self, code: EmcyCode) -> None:
+        self._enter_fault(code)
+
+    # -- frame handlers -------------------------------------------------------------------------
+    def _on_nmt(self, data: bytes, now_us: int) -> None:
+        if not self.crashed:
+            self.nmt.on_command(data, now_us)
+
+    def _on_sdo(self, data: bytes, now_us: int) -> None:
+        self._now_us = now_us
+        if not self.crashed and self.nmt.state in (NmtState.PRE_OPERATIONAL, NmtState.OPERATIONAL):
+            self._sdo.on_request(data)
+
+    def _on_rpdo(self, data: bytes, now_us: int) -> None:
+        if self.crashed or self.nmt.state is not NmtState.OPERATIONAL or len(data) != self._rpdo.packer.size:
+            return
+        controlword, torque_permille = self._rpdo.unpack(data)
+        self._pending_rpdo = (controlword, torque_permille)  # synchronous RPDO: takes effect on SYNC
+
+    def _on_sync(self, data: bytes, now_us: int) -> None:
+        if self.crashed or self.nmt.state is not NmtState.OPERATIONAL:
+            return
+        self.syncs_seen += 1
+        self._last_sync_us = now_us
+        if self._pending_rpdo is not None:
+            controlword, torque_permille = self._pending_rpdo
+            self._pending_rpdo = None
+            self.store.set_local(0x6040, 0, controlword)
+            self.store.set_local(0x6071, 0, torque_permille)
+            self.sm.on_controlword(controlword)
+        position = self._position_counts(now_us)
+        velocity = 0
+        if self._last_sample is not None:
+            dt_us = now_us - self._last_sample[0]
+            if dt_us > 0:
+                velocity = round((position - self._last_sample[1]) * 1_000_000 / dt_us)
+        self._last_sample = (now_us, position)
+        self.store.set_local(0x6064, 0, position)
+        self.store.set_local(0x606C, 0, velocity)
+        self._send(layout.COB_TPDO1_BASE + self.node_id, self._tpdo1.pack(_wrap_i32(position), _wrap_i32(velocity)))
+
+    # -- firmware tick --------------------------------------------------------------------------
+    def tick(self, now_us: int) -> None:
+        if self.crashed:
+            return
+        self.nmt.tick(now_us)
+        if self.nmt.state is None:
+            return
+        self.sm.initialised()
+        if (
+            self.sm.state in (DriveState.OPERATION_ENABLED, DriveState.QUICK_STOP_ACTIVE)
+            and self._last_sync_us is not None
+            and now_us - self._last_sync_us > SYNC_TIMEOUT_US
+        ):
+            self._enter_fault(EmcyCode.CONTROL)
+        if self.sm.state is DriveState.OPERATION_ENABLED and self.nmt.state is not NmtState.OPERATIONAL:
+            self._enter_fault(EmcyCode.CONTROL)
+        self._drive_power_stage()
+        self._publish_status(now_us)
+
+    def _drive_power_stage(self) -> None:
+        port = self.port
+        state = self.sm.state
+        rated = self.spec.rated_torque_nm
+        max_nm = rated * self.store[(0x6072, 0)] / 1000.0
+        if state is DriveState.OPERATION_ENABLED and self.store[(0x6060, 0)] == MODE_CYCLIC_SYNC_TORQUE:
+            torque = max(-max_nm, min(max_nm, rated * self.store[(0x6071, 0)] / 1000.0))
+            if abs(port.speed_rad_s) > self.spec.max_speed_rad_s and torque * port.speed_rad_s > 0:
+                torque = 0.0  # over-speed: the drive refuses to accelerate further
+            port.motor_torque_nm = torque
+            port.brake_engaged = False
+        elif state in (DriveState.QUICK_STOP_ACTIVE, DriveState.FAULT_REACTION_ACTIVE):
+            # Quick-stop ramp (option code 2): brake with up to max torque, then hand over to the brake.
+            port.motor_torque_nm = -max(-max_nm, min(max_nm, 4.0 * max_nm * port.speed_rad_s))
+            port.brake_engaged = False
+            if abs(port.speed_rad_s) < QUICK_STOP_DONE_RAD_S:
+                self.sm.reaction_done()
+        else:
+            port.motor_torque_nm = 0.0
+            port.brake_engaged = True
+        self.store.set_local(0x6077, 0, round(port.motor_torque_nm * 1000.0 / rated))
+
+    def _publish_status(self, now_us: int) -> None:
+        limited = abs(self.port.speed_rad_s) > self.spec.max_speed_rad_s
+        statusword = encode_statusword(self.sm.state, internal_limit=limited)
+        mode = self.store[(0x6060, 0)]
+        self.store.set_local(0x6041, 0, statusword)
+        self.store.set_local(0x6061, 0, mode)
+        if self.nmt.state is not NmtState.OPERATIONAL:
+            self._last_tpdo2 = None
+            return
+        data = self._tpdo2.pack(statusword, mode)
+        if data != self._last_tpdo2 or now_us >= self._next_tpdo2_us:
+            self._send(layout.COB_TPDO2_BASE + self.node_id, data)
+            self._last_tpdo2 = data
+            self._next_tpdo2_us = now_us + self._tpdo2.event_timer_ms * 1000
+
+    # -- helpers --------------------------------------------------------------------------------
+    def _position_counts(self, now_us: int) -> int:
+        return math.floor(self.port.angle_at(now_us) * self.spec.encoder_counts_per_rev / (2.0 * math.pi))
+
+    def _enter_fault(self, code: EmcyCode) -> None:
+        if self.sm.state in (DriveState.FAULT_REACTION_ACTIVE, DriveState.FAULT):
+            return
+        self.fault_code = code
+        self.sm.fault()
+        self.store.set_local(0x603F, 0, code)
+        self.store.set_local(0x1001, 0, 0x01)
+        self._send(layout.COB_EMCY_BASE + self.node_id, _EMCY.pack(code, 0x01, bytes(5)))
+
+    def _check_write(self, index: int, subindex: int, value: int) -> None:
+        if index == 0x1017:
+            self.nmt.set_heartbeat_period(value, self._now_us)
+        elif index == 0x6060 and value not in (0, MODE_CYCLIC_SYNC_TORQUE):
+            raise SdoAbortError(SdoAbortCode.VALUE_RANGE_EXCEEDED)  # this drive supports cst only
+        elif index == 0x6072 and value > self.spec.max_torque_permille:
+            raise SdoAbortError(SdoAbortCode.VALUE_RANGE_EXCEEDED)  # above the power stage's rating
+
+    def _reset(self, application: bool) -> None:
+        self.store.restore_defaults(_COMMUNICATION_INDICES)
+        if application:
+            self.store.restore_defaults(_APPLICATION_INDICES)
+            self.store.set_local(0x6076, 0, self._defaults_hw[0])
+            self.store.set_local(0x608F, 1, self._defaults_hw[1])
+            self.sm = Cia402StateMachine()
+            self.fault_code = EmcyCode.NO_ERROR
+        self.nmt.heartbeat_period_ms = 0
+        self._pending_rpdo = None
+        self._last_sync_us = None
+        self._last_sample = None
+        self._last_tpdo2 = None
+
+
+def _wrap_i32(value: int) -> int:
+    """Encoder counters roll over at the INTEGER32 range, as on a real drive."""
+    return (value + (1 << 31)) % (1 << 32) - (1 << 31)

@@ -1,0 +1,16 @@
+# Fleet manager daemon: python -m fleet_manager.daemon fleet_manager/fleet.example.yaml
+# Relative paths are resolved against this file's folder.
+daemon:
+  layout_path: ../hil/layouts/small_warehouse.yaml
+  db_path: ../runs/fleet/tasks.sqlite  # SQLite (WAL); tasks survive a restart of the daemon
+  listen: ["tcp/127.0.0.1:7447"]       # the AGVs (and `agv` clients) connect here
+  connect: []
+  rate_hz: 10.0                        # fleet manager steps per second
+fleet:
+  dispatcher: nearest_idle
+  max_speed_m_s: 1.0                   # maxSpeed on every order edge
+  order_timeout_s: 600.0               # an unfinished order is given up (and its task requeued) after this
+  state_timeout_s: 5.0                 # a vehicle whose last state is older gets no new order
+  order_ack_timeout_s: 5.0             # an order the vehicle's states do not show by then counts as lost
+  max_attempts: 3                      # orders per task before it is marked FAILED
+  # manufacturer_filter: acme          # only vehicles of this manufacturer

@@ -1,0 +1,151 @@
+"""VDA 5050 orders (and the cancelOrder instant action) for a planned transport route."""
+
+from __future__ import annotations
+
+from interfaces.layout import Layout
+from interfaces.vda5050 import (
+    PROTOCOL_VERSION,
+    Action,
+    ActionParameter,
+    BlockingType,
+    Edge,
+    InstantActions,
+    Node,
+    NodePosition,
+    Order,
+    actions,
+)
+
+
+def pick_action_id(order_id: str) -> str:
+    return f"{order_id}-pick"
+
+
+def drop_action_id(order_id: str) -> str:
+    return f"{order_id}-drop"
+
+
+def _load_action(
+    action_type: str, action_id: str, duration_s: float, station_type: str, load_type: str
+) -> Action:
+    return Action(
+        action_type=action_type,
+        action_id=action_id,
+        blocking_type=BlockingType.HARD.value,  # nothing else happens while the load moves
+        action_parameters=[
+            ActionParameter("duration", duration_s),
+            ActionParameter("stationType", station_type),
+            ActionParameter("loadType", load_type),
+        ],
+    )
+
+
+def build_order(
+    header_id: int,
+    timestamp: str,
+    manufacturer: str,
+    serial_number: str,
+    order_id: str,
+    order_update_id: int,
+    path: list[str],
+    layout: Layout,
+    *,
+    pick_node: str,
+    drop_node: str,
+    max_speed_m_s: float,
+    allowed_deviation_xy_m: float = 0.05,
+    allowed_deviation_theta_rad: float = 0.1,
+    pick_duration_s: float = 2.0,
+    drop_duration_s: float = 2.0,
+    station_type: str = "floor",
+    load_type: str = "EPAL",
+) -> Order:
+    """The whole route released at once: pick on the first visit of `pick_node`, drop at the end.
+
+    The path starts at the node the vehicle stands on; it must end at `drop_node`.
+    """
+    if not path:
+        raise ValueError(f"order {order_id}: empty path")
+    for node_id in path:
+        if node_id not in layout.nodes:
+            raise ValueError(f"order {order_id}: node {node_id!r} is not in layout {layout.name!r}")
+    if path[-1] != drop_node:
+        raise ValueError(f"order {order_id}: path ends at {path[-1]!r}, not at the drop node {drop_node!r}")
+    if pick_node not in path:
+        raise ValueError(f"order {order_id}: pick node {pick_node!r} is not on the path {path}")
+    pick_index = path.index(pick_node)
+
+    nodes: list[Node] = []
+    for i, node_id in enumerate(path):
+        graph_node = layout.nodes[node_id]
+        node_actions: list[Action] = []
+        if i == pick_index:
+            node_actions.append(
+                _load_action(actions.PICK, pick_action_id(order_id), pick_duration_s, station_type, load_type)
+            )
+        if i == len(path) - 1:
+            node_actions.append(
+                _load_action(actions.DROP, drop_action_id(order_id), drop_duration_s, station_type, load_type)
+            )
+        nodes.append(
+            Node(
+                node_id=node_id,
+                sequence_id=2 * i,
+                released=True,
+                actions=node_actions,
+                node_position=NodePosition(
+                    x=graph_node.x_m,
+                    y=graph_node.y_m,
+                    map_id=layout.map_id,
+                    theta=graph_node.theta_rad,
+                    allowed_deviation_xy=allowed_deviation_xy_m,
+                    allowed_deviation_theta=allowed_deviation_theta_rad,
+                ),
+                node_description=graph_node.description,
+            )
+        )
+
+    edges: list[Edge] = []
+    for i in range(len(path) - 1):
+        a, b = path[i], path[i + 1]
+        lane = layout.edge_between(a, b)
+        if lane is None:
+            raise ValueError(f"order {order_id}: no lane between {a!r} and {b!r} in layout {layout.name!r}")
+        edges.append(
+            Edge(
+                edge_id=lane.edge_id,
+                sequence_id=2 * i + 1,
+                released=True,
+                start_node_id=a,
+                end_node_id=b,
+                actions=[],
+                max_speed=max_speed_m_s,
+                length=lane.length_m,
+            )
+        )
+
+    return Order(
+        header_id=header_id,
+        timestamp=timestamp,
+        version=PROTOCOL_VERSION,
+        manufacturer=manufacturer,
+        serial_number=serial_number,
+        order_id=order_id,
+        order_update_id=order_update_id,
+        nodes=nodes,
+        edges=edges,
+    )
+
+
+def build_cancel_order(
+    header_id: int, timestamp: str, manufacturer: str, serial_number: str, order_id: str
+) -> InstantActions:
+    """cancelOrder for an order the fleet manager gave up on, so the vehicle does not resume it later."""
+    return InstantActions(
+        header_id=header_id,
+        timestamp=timestamp,
+        version=PROTOCOL_VERSION,
+        manufacturer=manufacturer,
+        serial_number=serial_number,
+        actions=[Action(actions.CANCEL_ORDER, f"{order_id}-cancel", BlockingType.HARD.value)],
+    )

@@ -1,0 +1,112 @@
+"""The run folder of a SIL run: summary.json, the scenario it ran, trajectories and the path plot,
+and the summary table printed for a person."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only: benches run headless
+import matplotlib.pyplot as plt
+from matplotlib.patches import Rectangle
+
+from hil.sil_bench import SilBench
+
+
+def write_run_folder(bench: SilBench, summary: dict[str, Any], out_dir: Path) -> list[Path]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    summary_path = out_dir / "summary.json"
+    summary_path.write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    written.append(summary_path)
+    scenario_path = out_dir / "scenario.yaml"
+    scenario_path.write_text(bench.scenario.text, encoding="utf-8")
+    written.append(scenario_path)
+    written.append(_write_trajectories(bench, out_dir / "trajectories.csv"))
+    written.append(plot_paths(bench, out_dir / "paths.png"))
+    return written
+
+
+def _write_trajectories(bench: SilBench, path: Path) -> Path:
+    with path.open("w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(["t_s", "agv", "truth_x_m", "truth_y_m", "truth_yaw_rad", "est_x_m", "est_y_m", "est_yaw_rad"])
+        for rig in bench.agvs:
+            for truth, est in zip(rig.truth, rig.estimate, strict=True):
+                w.writerow([f"{truth[0]:.1f}", rig.serial, *(f"{v:.4f}" for v in truth[1:]),
+                            *(f"{v:.4f}" for v in est[1:])])
+    return path
+
+
+def plot_paths(bench: SilBench, path: Path) -> Path:
+    layout = bench.scenario.layout
+    w, h = layout.floor_size_m
+    fig, ax = plt.subplots(figsize=(max(6.0, w * 0.65), max(4.5, h * 0.65)), dpi=110)
+    ax.add_patch(Rectangle((0, 0), w, h, fill=False, lw=2.0, ec="0.2"))
+    for shelf in layout.shelves:
+        sx, sy = shelf.size_xy_m
+        cx, cy = shelf.center_xy_m
+        ax.add_patch(Rectangle((cx - sx / 2, cy - sy / 2), sx, sy, angle=math.degrees(shelf.yaw_rad),
+                               rotation_point="center", fc="0.8", ec="0.5"))
+        ax.text(cx, cy, shelf.shelf_id, ha="center", va="center", fontsize=7, color="0.4")
+    for edge in layout.edges:
+        a, b = layout.nodes[edge.node_a], layout.nodes[edge.node_b]
+        ax.plot([a.x_m, b.x_m], [a.y_m, b.y_m], color="0.85", lw=4, solid_capstyle="round", zorder=1)
+    for node in layout.nodes.values():
+        ax.plot(node.x_m, node.y_m, "o", color="0.6", ms=3, zorder=2)
+        ax.annotate(node.node_id, (node.x_m, node.y_m), textcoords="offset points", xytext=(3, 3), fontsize=6,
+                    color="0.45")
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, rig in enumerate(bench.agvs):
+        color = colors[i % len(colors)]
+        for j, route in enumerate(rig.computer.accepted_routes):
+            xs, ys = zip(*route, strict=True) if route else ((), ())
+            ax.plot(xs, ys, "--", color=color, lw=1.0, alpha=0.6, label=f"{rig.serial} planned" if j == 0 else None)
+        if rig.truth:
+            _, tx, ty, _ = zip(*rig.truth, strict=True)
+            _, ex, ey, _ = zip(*rig.estimate, strict=True)
+            ax.plot(tx, ty, "-", color=color, lw=1.6, label=f"{rig.serial} ground truth")
+            ax.plot(ex, ey, ":", color="black", lw=0.9, alpha=0.8, label="estimate" if i == 0 else None)
+            ax.plot(tx[0], ty[0], "s", color=color, ms=6)
+    ax.set_xlim(-0.5, w + 0.5)
+    ax.set_ylim(-0.5, h + 0.5)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"{bench.scenario.name}: planned route, ground truth and estimate (seed {bench.seed})")
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3, fontsize=7, frameon=False)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def summary_table(summary: dict[str, Any]) -> str:
+    rows = [
+        ("tasks done / total", f"{summary['tasks_done']} / {summary['tasks_total']}"),
+        ("mean task time", _fmt(summary["mean_task_time_s"], "s")),
+        ("distance driven", _fmt(summary["distance_driven_m"], "m")),
+        ("collisions", str(summary["collisions"])),
+        ("position error RMSE / max", f"{summary['position_rmse_m'] * 100:.2f} cm / "
+                                      f"{summary['position_max_error_m'] * 100:.2f} cm"),
+        ("yaw error RMSE", _fmt(summary["yaw_rmse_deg"], "deg")),
+        ("deadline overruns", str(summary["deadline_overruns"])),
+        ("CAN frames per sim s per AGV", _fmt(summary["can_frames_per_sim_s_per_agv"], "")),
+        ("simulated / wall time", f"{summary['sim_time_s']:.1f} s / {summary['wall_time_s']:.1f} s"),
+        ("real-time factor", _fmt(summary["real_time_factor"], "x")),
+        ("ended by", summary["ended_by"]),
+    ]
+    width = max(len(k) for k, _ in rows)
+    lines = [f"  {k.ljust(width)}  {v}" for k, v in rows]
+    return "\n".join([f"SIL run '{summary['scenario']}', seed {summary['seed']}", *lines])
+
+
+def _fmt(value: float | None, unit: str) -> str:
+    if value is None:
+        return "-"
+    return f"{value:.2f} {unit}".strip()

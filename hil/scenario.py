@@ -1,0 +1,122 @@
+"""Scenario files: which layout, which vehicles where, which tasks when, the seed and the limits.
+
+    scenario:
+      name: default
+      layout: small_warehouse        # a file in hil/layouts/ by name, or a path relative to this file
+      vehicle: mx1                   # a file in hil/vehicles/ (or interfaces' default), or a path
+      seed: 7
+      time_limit_s: 400
+      agvs:
+        - {serial: agv1, start_node: P1}
+      tasks:
+        - {from: A2, to: C4, release_s: 0}
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from interfaces.config_loading import ConfigError, Fields, load_yaml_file
+from interfaces.layout import Layout, load_layout
+from interfaces.vehicle import DEFAULT_VEHICLE_FILE, VehicleSpec, load_vehicle
+
+PACKAGE_DIR = Path(__file__).resolve().parent
+LAYOUTS_DIR = PACKAGE_DIR / "layouts"
+SCENARIOS_DIR = PACKAGE_DIR / "scenarios"
+DEFAULT_SCENARIO = SCENARIOS_DIR / "default.yaml"
+
+
+@dataclass(frozen=True)
+class AgvPlacement:
+    serial_number: str
+    start_node: str
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    from_node: str
+    to_node: str
+    release_s: float
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    source: Path
+    layout: Layout
+    vehicle: VehicleSpec
+    seed: int
+    time_limit_s: float
+    zenoh_latency_us: int
+    agvs: tuple[AgvPlacement, ...]
+    tasks: tuple[TaskSpec, ...]
+    text: str  # the file as read, written into the run folder
+
+
+def _resolve(value: str, base: Path, library: Path) -> Path:
+    candidate = Path(value)
+    if candidate.suffix:
+        return candidate if candidate.is_absolute() else (base / candidate).resolve()
+    return library / f"{value}.yaml"
+
+
+def load_scenario(path: Path = DEFAULT_SCENARIO) -> Scenario:
+    root = load_yaml_file(path)
+    root.reject_unknown({"scenario"})
+    return scenario_from_fields(root.mapping("scenario"), path)
+
+
+def scenario_from_fields(f: Fields, path: Path) -> Scenario:
+    f.reject_unknown({"name", "layout", "vehicle", "seed", "time_limit_s", "zenoh_latency_ms", "agvs", "tasks"})
+    layout_path = _resolve(f.string("layout"), path.parent, LAYOUTS_DIR)
+    if not layout_path.is_file():
+        raise f.error("layout", "a layout name in hil/layouts/ or a path to a layout file", str(layout_path))
+    layout = load_layout(layout_path)
+    vehicle_value = f.string("vehicle", "mx1")
+    vehicle_path = DEFAULT_VEHICLE_FILE if vehicle_value == "mx1" else _resolve(vehicle_value, path.parent, LAYOUTS_DIR)
+    if not vehicle_path.is_file():
+        raise f.error("vehicle", "'mx1' or a path to a vehicle file", str(vehicle_path))
+    vehicle = load_vehicle(vehicle_path)
+
+    agvs: list[AgvPlacement] = []
+    starts: set[str] = set()
+    for a in f.mappings("agvs", min_items=1):
+        a.reject_unknown({"serial", "start_node"})
+        serial = a.string("serial")
+        if not all(ch.isalnum() or ch in "_-." for ch in serial):
+            raise a.error("serial", "letters, digits, '_', '-' or '.' (it is part of Zenoh keys)", serial)
+        if any(p.serial_number == serial for p in agvs):
+            raise a.error("serial", "a serial number not used by another AGV", serial)
+        start = a.string("start_node")
+        if start not in layout.nodes:
+            raise a.error("start_node", f"a node of layout {layout.name}", start)
+        if start in starts:
+            raise a.error("start_node", "a node where no other AGV starts", start)
+        starts.add(start)
+        agvs.append(AgvPlacement(serial, start))
+
+    tasks: list[TaskSpec] = []
+    for t in f.mappings("tasks", default=[]):
+        t.reject_unknown({"from", "to", "release_s"})
+        src, dst = t.string("from"), t.string("to")
+        for key, node in (("from", src), ("to", dst)):
+            if node not in layout.nodes:
+                raise t.error(key, f"a node of layout {layout.name}", node)
+        if src == dst:
+            raise t.error("to", "a node other than 'from'", dst)
+        tasks.append(TaskSpec(src, dst, t.number("release_s", 0.0, min_value=0.0)))
+
+    time_limit = f.positive("time_limit_s")
+    latency_ms = f.number("zenoh_latency_ms", 5.0, min_value=0.001, max_value=1000.0)
+    if abs(latency_ms * 1000 - round(latency_ms * 1000)) > 1e-6:
+        raise f.error("zenoh_latency_ms", "a whole number of microseconds", latency_ms)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:  # already read once by load_yaml_file; this only guards a race
+        raise ConfigError(str(path), "", f"cannot be read ({exc.strerror})") from exc
+    return Scenario(
+        name=f.string("name"), source=path, layout=layout, vehicle=vehicle,
+        seed=f.integer("seed", 0, min_value=0, max_value=2**32 - 1), time_limit_s=time_limit,
+        zenoh_latency_us=round(latency_ms * 1000), agvs=tuple(agvs), tasks=tuple(tasks), text=text,
+    )

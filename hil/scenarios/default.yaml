@@ -1,0 +1,18 @@
+# The default SIL scenario: two MX-1 carriers serve six transport tasks in the small warehouse.
+scenario:
+  name: default
+  layout: small_warehouse
+  vehicle: mx1
+  seed: 7
+  time_limit_s: 600
+  zenoh_latency_ms: 5
+  agvs:
+    - {serial: agv1, start_node: P1}
+    - {serial: agv2, start_node: P2}
+  tasks:
+    - {from: A2, to: C4, release_s: 0}
+    - {from: A4, to: B2, release_s: 0}
+    - {from: C2, to: A4, release_s: 20}
+    - {from: B4, to: C2, release_s: 30}
+    - {from: B2, to: A2, release_s: 45}
+    - {from: C4, to: B4, release_s: 60}

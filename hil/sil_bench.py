@@ -1,0 +1,299 @@
+"""The lockstep software-in-the-loop bench: plant, device firmware, onboard computers and the fleet
+manager, stepped together on one simulated clock.
+
+Per AGV: a PyBullet chassis, its firmware nodes on a `LockstepCanChannel`, its `OnboardComputer` on
+the other end of that channel and on its own Zenoh session. The fleet manager has its own Zenoh
+session; every AGV session connects to it. The scenario's tasks are submitted to the fleet manager at
+their release times; the run ends when every task is done or at the scenario's time limit.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+import zenoh
+
+from firmware_sim.plant import Plant
+from firmware_sim.vehicle_firmware import VehicleFirmware
+from fleet_manager.manager import FleetManager
+from fleet_manager.task_store import TaskState, TaskStore
+from hil.lockstep_can import LockstepCanChannel
+from hil.lockstep_transport import LockstepLedger, LockstepTransport, PeerLostError
+from hil.scenario import Scenario
+from hil.scheduler import LockstepScheduler
+from hil.sim_clock import SimClock
+from interfaces import rates
+from interfaces.vda5050 import Topic, topic_key
+from interfaces.zenoh_transport import free_loopback_endpoint, open_session
+from onboard.vehicle_computer import OnboardComputer, OnboardConfig
+
+SAMPLE_PERIOD_US = 100_000  # ground truth and estimate are logged at 10 Hz
+ROUTE_WAIT_S = 10.0  # Zenoh declarations must propagate before the run starts
+
+ProgressCallback = Callable[[float, int, int], None]  # (sim time s, tasks done, tasks total)
+
+
+@dataclass
+class AgvRig:
+    serial: str
+    channel: LockstepCanChannel
+    firmware: VehicleFirmware
+    computer: OnboardComputer
+    session: zenoh.Session
+    truth: list[tuple[float, float, float, float]] = field(default_factory=list)  # t, x, y, yaw
+    estimate: list[tuple[float, float, float, float]] = field(default_factory=list)
+
+
+class SilBench:
+    def __init__(self, scenario: Scenario, *, seed: int | None = None, db_path: Path | None = None,
+                 zenoh_listen: tuple[str, ...] = ()) -> None:
+        self.scenario = scenario
+        self.seed = scenario.seed if seed is None else seed
+        self.clock = SimClock()
+        self.scheduler = LockstepScheduler(self.clock, rates.RATE_GROUPS)
+        self._tmp: tempfile.TemporaryDirectory[str] | None = None
+        if db_path is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix="agv-sil-")
+            db_path = Path(self._tmp.name) / "fleet.sqlite"
+        self.db_path = db_path
+        self.plant = Plant(scenario.layout, 1.0 / rates.RATES["physics"].rate_hz)
+        self.ledger = LockstepLedger(self.clock, latency_us=scenario.zenoh_latency_us)
+        self._sessions: list[zenoh.Session] = []
+        self.fleet_endpoint = free_loopback_endpoint()
+        fleet_session = self._open([self.fleet_endpoint, *zenoh_listen], [])
+        self.fleet = FleetManager(scenario.layout, TaskStore(db_path), LockstepTransport(fleet_session, self.ledger),
+                                  self.clock)
+        self._fleet_session = fleet_session
+        self.agvs: list[AgvRig] = []
+        seeds = np.random.SeedSequence(self.seed).spawn(len(scenario.agvs))
+        run_tag = uuid.uuid4().hex[:8]  # channel names are process-global: keep two benches apart
+        for placement, agv_seed in zip(scenario.agvs, seeds, strict=True):
+            self.agvs.append(self._build_agv(placement.serial_number, placement.start_node, agv_seed, run_tag))
+        self._wait_for_routes()
+        self._released = 0
+        self._schedule()
+        self.wall_time_s = 0.0
+        self.ended_by = "not run"
+
+    # -- construction --------------------------------------------------------------------------------
+    def _open(self, listen: list[str], connect: list[str]) -> zenoh.Session:
+        session = open_session(listen=listen, connect=connect)
+        self._sessions.append(session)
+        return session
+
+    def _build_agv(self, serial: str, start_node: str, seed: np.random.SeedSequence, run_tag: str) -> AgvRig:
+        sc = self.scenario
+        node = sc.layout.nodes[start_node]
+        body = self.plant.add_agv(serial, sc.vehicle, node.x_m, node.y_m, node.theta_rad)
+        channel_name = f"{run_tag}-{serial}"
+        channel = LockstepCanChannel.get(channel_name, self.clock.now_s)
+        firmware = VehicleFirmware(can.Bus(interface="agv_lockstep", channel=channel_name), body, sc.vehicle, seed)
+        session = self._open([free_loopback_endpoint()], [self.fleet_endpoint])
+        config = OnboardConfig(
+            manufacturer=sc.vehicle.manufacturer, serial_number=serial, map_id=sc.layout.map_id,
+            start_x_m=node.x_m, start_y_m=node.y_m, start_yaw_rad=node.theta_rad, start_node_id=start_node,
+        )
+        computer = OnboardComputer(sc.vehicle, config, can.Bus(interface="agv_lockstep", channel=channel_name),
+                                   LockstepTransport(session, self.ledger), self.clock)
+        return AgvRig(serial, channel, firmware, computer, session)
+
+    def _wait_for_routes(self) -> None:
+        """Zenoh propagates subscriptions asynchronously; a message published before the route exists is
+        lost. Probe each direction until Zenoh reports a matching subscriber."""
+        manufacturer = self.scenario.vehicle.manufacturer
+        probes: list[tuple[zenoh.Session, str]] = []
+        for rig in self.agvs:
+            probes.append((rig.session, topic_key(manufacturer, rig.serial, Topic.STATE)))
+            probes.append((rig.session, topic_key(manufacturer, rig.serial, Topic.CONNECTION)))
+            probes.append((self._fleet_session, topic_key(manufacturer, rig.serial, Topic.ORDER)))
+        deadline = time.monotonic() + ROUTE_WAIT_S
+        for session, key in probes:
+            publisher = session.declare_publisher(key)
+            try:
+                while not _has_subscriber(publisher):
+                    if time.monotonic() > deadline:
+                        raise PeerLostError(f"no subscriber for {key} reachable after {ROUTE_WAIT_S} s")
+                    time.sleep(0.002)
+            finally:
+                publisher.undeclare()  # type: ignore[no-untyped-call]  # untyped in zenoh's stub
+
+    def _schedule(self) -> None:
+        add = self.scheduler.add
+        add("fleet_manager", "bench", self._release_tasks)
+        add("fleet_manager", "fleet", lambda _t: self.fleet.step())
+        add("fleet_manager", "bench", self._sample)
+        for rig in self.agvs:
+            c = rig.computer
+            for group in ("fleet_link", "wheel_loop", "estimation", "navigation", "motion"):
+                add(group, f"{rig.serial}.onboard", _runner(c, group))
+            add("device_firmware", f"{rig.serial}.firmware", rig.firmware.step)
+        add("physics", "plant", lambda _t: self.plant.step())
+
+    # -- running -------------------------------------------------------------------------------------
+    def _release_tasks(self, now_us: int) -> None:
+        tasks = self.scenario.tasks
+        while self._released < len(tasks) and tasks[self._released].release_s * 1e6 <= now_us:
+            spec = tasks[self._released]
+            self.fleet.submit_task(spec.from_node, spec.to_node)
+            self._released += 1
+
+    def _sample(self, now_us: int) -> None:
+        if now_us % SAMPLE_PERIOD_US:
+            return
+        t = now_us / 1e6
+        for rig in self.agvs:
+            body = rig.firmware.body
+            rig.truth.append((t, body.x_m, body.y_m, body.yaw_rad))
+            ekf = rig.computer.ekf
+            rig.estimate.append((t, ekf.x_m, ekf.y_m, ekf.yaw_rad))
+
+    def tasks_done(self) -> int:
+        return sum(1 for t in self.fleet.tasks() if t.state is TaskState.DONE)
+
+    def _finished(self, now_us: int) -> bool:
+        # Tasks change state only in the fleet manager's step: look no more often than it runs.
+        return now_us % rates.RATES["fleet_manager"].period_us == 0 and self._finished_now()
+
+    def run(self, progress: ProgressCallback | None = None, progress_every_s: float = 10.0) -> None:
+        end_us = round(self.scenario.time_limit_s * 1e6)
+        chunk_us = round(progress_every_s * 1e6)
+        start = time.perf_counter()
+        self.ended_by = "time limit"
+        while self.clock.now_us() < end_us:
+            stop_at = min(end_us, self.clock.now_us() + chunk_us)
+            t = self.scheduler.run_until(stop_at, self._finished)
+            if progress is not None:
+                progress(t / 1e6, self.tasks_done(), len(self.scenario.tasks))
+            if t < stop_at or self._finished_now():
+                self.ended_by = "all tasks done"
+                break
+        self.wall_time_s = time.perf_counter() - start
+
+    def _finished_now(self) -> bool:
+        return self._released == len(self.scenario.tasks) and all(
+            t.state in (TaskState.DONE, TaskState.FAILED) for t in self.fleet.tasks())
+
+    # -- results -------------------------------------------------------------------------------------
+    def summary(self) -> dict[str, Any]:
+        sim_time_s = self.clock.now_s()
+        tasks = self.fleet.tasks()
+        done = [t for t in tasks if t.state is TaskState.DONE and t.done_us is not None]
+        task_times = [(t.done_us - t.created_us) / 1e6 for t in done if t.done_us is not None]
+        errors: list[float] = []
+        yaw_errors: list[float] = []
+        per_agv: dict[str, Any] = {}
+        for rig in self.agvs:
+            e = [math.hypot(a[1] - b[1], a[2] - b[2]) for a, b in zip(rig.truth, rig.estimate, strict=True)]
+            ye = [abs(math.remainder(a[3] - b[3], math.tau)) for a, b in zip(rig.truth, rig.estimate, strict=True)]
+            errors += e
+            yaw_errors += ye
+            c = rig.computer
+            per_agv[rig.serial] = {
+                "distance_driven_m": round(rig.firmware.body.distance_m, 3),
+                "position_rmse_m": _rms(e),
+                "position_max_error_m": round(max(e, default=0.0), 4),
+                "can_frames": rig.channel.frames_sent,
+                "can_frames_per_sim_s": round(rig.channel.frames_sent / sim_time_s, 1) if sim_time_s else 0.0,
+                "orders_accepted": c.nav.orders_accepted,
+                "orders_rejected": c.nav.orders_rejected,
+                "nodes_traversed": c.nav.nodes_traversed,
+                "nodes_passed_outside_deviation": c.nav.nodes_passed_outside_deviation,
+                "max_cross_track_m": round(c.nav.max_cross_track_m, 4),
+                "mode": str(c.supervisor.mode),
+                "errors": [e_.error_type for e_ in c.errors()],
+                "battery_soc_percent": round(rig.firmware.bms.soc * 100.0, 3),
+                "energy_used_kj": round(rig.firmware.bms.energy_used_j / 1000.0, 3),
+                "deadline_overruns": sum(t.overruns for t in c.timers.values()),
+            }
+        collisions = [
+            {"time_s": round(ev.time_s, 3), "agv": ev.agv, "other": ev.other,
+             "relative_speed_m_s": round(ev.relative_speed_m_s, 3)}
+            for ev in self.plant.collisions
+        ]
+        overruns = sum(a["deadline_overruns"] for a in per_agv.values())
+        return {
+            "scenario": self.scenario.name,
+            "seed": self.seed,
+            "ended_by": self.ended_by,
+            "tasks_total": len(self.scenario.tasks),
+            "tasks_done": len(done),
+            "tasks_failed": sum(1 for t in tasks if t.state is TaskState.FAILED),
+            "mean_task_time_s": round(float(np.mean(task_times)), 3) if task_times else None,
+            "distance_driven_m": round(sum(a["distance_driven_m"] for a in per_agv.values()), 3),
+            "collisions": len(collisions),
+            "collision_events": collisions,
+            "position_rmse_m": _rms(errors),
+            "position_max_error_m": round(max(errors, default=0.0), 4),
+            "yaw_rmse_deg": round(math.degrees(_rms(yaw_errors)), 4),
+            "deadline_overruns": overruns,
+            "sim_time_s": round(sim_time_s, 3),
+            "wall_time_s": round(self.wall_time_s, 3),
+            "real_time_factor": round(sim_time_s / self.wall_time_s, 2) if self.wall_time_s else None,
+            "can_frames_per_sim_s_per_agv": round(
+                float(np.mean([a["can_frames_per_sim_s"] for a in per_agv.values()])), 1),
+            "fleet": dict(sorted(self.fleet.stats.items())),
+            "zenoh_foreign_messages_ignored": self.ledger.foreign_messages,
+            "agvs": per_agv,
+            "tasks": [
+                {"task_id": t.task_id, "from": t.from_node, "to": t.to_node, "state": str(t.state),
+                 "vehicle": t.vehicle, "created_s": t.created_us / 1e6,
+                 "done_s": t.done_us / 1e6 if t.done_us is not None else None}
+                for t in tasks
+            ],
+            # Measured on the wall clock: these differ from run to run, everything else repeats.
+            "wall_clock_fields": ["wall_time_s", "real_time_factor", "deadline_overruns", "timing",
+                                  "agvs.*.deadline_overruns"],
+            "timing": self.timing_breakdown(),
+        }
+
+    def timing_breakdown(self) -> dict[str, Any]:
+        """Wall time per lockstep node, per simulated second and per call."""
+        sim_s = self.clock.now_s() or 1.0
+        nodes: dict[str, dict[str, float]] = {}
+        for key, entry in sorted(self.scheduler.timing.items()):
+            nodes[key] = {
+                "calls": entry.calls,
+                "wall_ms_per_sim_s": round(entry.wall_ns / 1e6 / sim_s, 3),
+                "us_per_call": round(entry.wall_ns / 1e3 / entry.calls, 2) if entry.calls else 0.0,
+            }
+        per_agv_onboard = {rig.serial: rig.computer.timing_summary() for rig in self.agvs}
+        return {"lockstep_nodes": nodes, "onboard_rate_groups": per_agv_onboard,
+                "lockstep_tick_us": self.scheduler.tick_us, "lockstep_steps": self.scheduler.steps}
+
+    def close(self) -> None:
+        for rig in self.agvs:
+            rig.computer.close()
+            rig.computer.can.bus.shutdown()
+            rig.firmware.close()
+            LockstepCanChannel.remove(rig.channel.name)
+        self.fleet.close()
+        for session in self._sessions:
+            session.close()  # type: ignore[no-untyped-call]  # untyped in zenoh's stub
+        self.plant.close()
+        if self._tmp is not None:
+            self._tmp.cleanup()
+
+
+def _has_subscriber(publisher: zenoh.Publisher) -> bool:
+    # zenoh 1.x returns a MatchingStatus object; its stub says bool.
+    status: object = publisher.matching_status
+    return bool(getattr(status, "matching", status))
+
+
+def _runner(computer: OnboardComputer, group: str) -> Callable[[int], None]:
+    def run(now_us: int) -> None:
+        computer.run(group, now_us)
+    return run
+
+
+def _rms(values: list[float]) -> float:
+    return round(math.sqrt(sum(v * v for v in values) / len(values)), 5) if values else 0.0

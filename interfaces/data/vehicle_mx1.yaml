@@ -1,0 +1,36 @@
+# MX-1: a 120 kg Mecanum carrier for totes and light racks (the default vehicle of the benches).
+vehicle:
+  manufacturer: agv-stack
+  series_name: MX-1
+  chassis:
+    length_m: 0.80
+    width_m: 0.60
+    height_m: 0.30
+    mass_kg: 120.0
+  wheels:
+    radius_m: 0.0762           # 6 inch Mecanum wheel
+    half_wheelbase_m: 0.30
+    half_track_m: 0.25
+    inertia_kg_m2: 0.05        # wheel + motor rotor through a 1:20 gearbox
+    viscous_friction_nm_s: 0.05
+    floor_friction_coefficient: 0.6
+  drive:
+    rated_torque_nm: 10.0      # at the wheel, after the gearbox
+    max_torque_permille: 2000  # 2x rated for acceleration peaks
+    max_speed_rad_s: 30.0      # 2.3 m/s at the rim
+    encoder_counts_per_rev: 16384
+  limits:
+    max_speed_m_s: 1.0
+    max_yaw_rate_rad_s: 1.0
+    max_accel_m_s2: 0.5
+    max_yaw_accel_rad_s2: 1.0
+    max_jerk_m_s3: 1.0
+    max_yaw_jerk_rad_s3: 2.0
+  battery:
+    capacity_ah: 40.0
+    nominal_voltage_v: 48.0
+    full_voltage_v: 54.6
+    empty_voltage_v: 42.0
+    internal_resistance_ohm: 0.05
+    idle_power_w: 60.0
+    drive_efficiency: 0.85

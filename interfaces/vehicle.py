@@ -1,0 +1,163 @@
+"""The vehicle description shared by the plant (as the truth) and onboard (as its nominal model).
+
+Sign conventions (REP 103, as ros2_controllers): body frame x forward, y left, z up; yaw
+counter-clockwise positive. Wheel order everywhere is FL, FR, RL, RR (`WHEEL_NAMES`). A positive wheel
+speed drives that wheel's contact point forward.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from interfaces.config_loading import Fields, load_yaml_file
+
+WHEEL_NAMES: tuple[str, str, str, str] = ("front_left", "front_right", "rear_left", "rear_right")
+
+DEFAULT_VEHICLE_FILE = Path(__file__).with_name("data") / "vehicle_mx1.yaml"
+
+
+@dataclass(frozen=True)
+class ChassisSpec:
+    length_m: float
+    width_m: float
+    height_m: float
+    mass_kg: float
+
+
+@dataclass(frozen=True)
+class WheelSpec:
+    radius_m: float
+    half_wheelbase_m: float  # lx: centre to the front (and rear) axle
+    half_track_m: float  # ly: centre to the wheel contact, laterally
+    inertia_kg_m2: float  # wheel plus reflected motor and gearbox inertia, about the axle
+    viscous_friction_nm_s: float  # bearing and gearbox losses, torque per rad/s
+    floor_friction_coefficient: float  # roller-floor Coulomb coefficient on a normal floor
+
+    @property
+    def k_m(self) -> float:
+        """lx + ly, the lever arm of yaw rate in the Mecanum equations."""
+        return self.half_wheelbase_m + self.half_track_m
+
+
+@dataclass(frozen=True)
+class DriveSpec:
+    rated_torque_nm: float  # CiA 402 0x6076 (stored there in mNm)
+    max_torque_permille: int  # CiA 402 0x6072, per thousand of rated torque
+    max_speed_rad_s: float  # the drive cuts torque above this wheel speed
+    encoder_counts_per_rev: int  # CiA 402 0x608F, at the wheel
+
+    @property
+    def max_torque_nm(self) -> float:
+        return self.rated_torque_nm * self.max_torque_permille / 1000.0
+
+
+@dataclass(frozen=True)
+class MotionLimits:
+    max_speed_m_s: float
+    max_yaw_rate_rad_s: float
+    max_accel_m_s2: float
+    max_yaw_accel_rad_s2: float
+    max_jerk_m_s3: float
+    max_yaw_jerk_rad_s3: float
+
+
+@dataclass(frozen=True)
+class BatterySpec:
+    capacity_ah: float
+    nominal_voltage_v: float
+    full_voltage_v: float
+    empty_voltage_v: float
+    internal_resistance_ohm: float
+    idle_power_w: float  # onboard computer, sensors and drive logic
+    drive_efficiency: float  # mechanical power out / electrical power in
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    manufacturer: str
+    series_name: str
+    chassis: ChassisSpec
+    wheels: WheelSpec
+    drive: DriveSpec
+    limits: MotionLimits
+    battery: BatterySpec
+    source: str  # the file it came from, for error messages and the run record
+
+
+def load_vehicle(path: Path = DEFAULT_VEHICLE_FILE) -> VehicleSpec:
+    root = load_yaml_file(path)
+    root.reject_unknown({"vehicle"})
+    return vehicle_from_fields(root.mapping("vehicle"))
+
+
+def vehicle_from_fields(v: Fields) -> VehicleSpec:
+    v.reject_unknown({"manufacturer", "series_name", "chassis", "wheels", "drive", "limits", "battery"})
+    c = v.mapping("chassis")
+    c.reject_unknown({"length_m", "width_m", "height_m", "mass_kg"})
+    w = v.mapping("wheels")
+    w.reject_unknown(
+        {"radius_m", "half_wheelbase_m", "half_track_m", "inertia_kg_m2", "viscous_friction_nm_s",
+         "floor_friction_coefficient"}
+    )
+    d = v.mapping("drive")
+    d.reject_unknown({"rated_torque_nm", "max_torque_permille", "max_speed_rad_s", "encoder_counts_per_rev"})
+    lim = v.mapping("limits")
+    lim.reject_unknown(
+        {"max_speed_m_s", "max_yaw_rate_rad_s", "max_accel_m_s2", "max_yaw_accel_rad_s2", "max_jerk_m_s3",
+         "max_yaw_jerk_rad_s3"}
+    )
+    b = v.mapping("battery")
+    b.reject_unknown(
+        {"capacity_ah", "nominal_voltage_v", "full_voltage_v", "empty_voltage_v", "internal_resistance_ohm",
+         "idle_power_w", "drive_efficiency"}
+    )
+    spec = VehicleSpec(
+        manufacturer=v.string("manufacturer"),
+        series_name=v.string("series_name"),
+        chassis=ChassisSpec(
+            length_m=c.positive("length_m"),
+            width_m=c.positive("width_m"),
+            height_m=c.positive("height_m"),
+            mass_kg=c.positive("mass_kg"),
+        ),
+        wheels=WheelSpec(
+            radius_m=w.positive("radius_m"),
+            half_wheelbase_m=w.positive("half_wheelbase_m"),
+            half_track_m=w.positive("half_track_m"),
+            inertia_kg_m2=w.positive("inertia_kg_m2"),
+            viscous_friction_nm_s=w.number("viscous_friction_nm_s", min_value=0.0),
+            floor_friction_coefficient=w.positive("floor_friction_coefficient"),
+        ),
+        drive=DriveSpec(
+            rated_torque_nm=d.positive("rated_torque_nm"),
+            max_torque_permille=d.integer("max_torque_permille", min_value=1, max_value=32767),
+            max_speed_rad_s=d.positive("max_speed_rad_s"),
+            encoder_counts_per_rev=d.integer("encoder_counts_per_rev", min_value=4),
+        ),
+        limits=MotionLimits(
+            max_speed_m_s=lim.positive("max_speed_m_s"),
+            max_yaw_rate_rad_s=lim.positive("max_yaw_rate_rad_s"),
+            max_accel_m_s2=lim.positive("max_accel_m_s2"),
+            max_yaw_accel_rad_s2=lim.positive("max_yaw_accel_rad_s2"),
+            max_jerk_m_s3=lim.positive("max_jerk_m_s3"),
+            max_yaw_jerk_rad_s3=lim.positive("max_yaw_jerk_rad_s3"),
+        ),
+        battery=BatterySpec(
+            capacity_ah=b.positive("capacity_ah"),
+            nominal_voltage_v=b.positive("nominal_voltage_v"),
+            full_voltage_v=b.positive("full_voltage_v"),
+            empty_voltage_v=b.positive("empty_voltage_v"),
+            internal_resistance_ohm=b.number("internal_resistance_ohm", min_value=0.0),
+            idle_power_w=b.number("idle_power_w", min_value=0.0),
+            drive_efficiency=b.number("drive_efficiency", min_value=0.05, max_value=1.0),
+        ),
+        source=v.source,
+    )
+    if spec.wheels.half_wheelbase_m * 2 > spec.chassis.length_m:
+        raise w.error("half_wheelbase_m", f"at most half the chassis length ({spec.chassis.length_m / 2} m)",
+                      spec.wheels.half_wheelbase_m)
+    if spec.battery.empty_voltage_v >= spec.battery.full_voltage_v:
+        raise b.error("empty_voltage_v", f"below full_voltage_v ({spec.battery.full_voltage_v})",
+                      spec.battery.empty_voltage_v)
+    return spec

@@ -1,0 +1,1 @@
+"""Onboard controller of one AGV: CAN master, wheel control, estimation, navigation and motion."""

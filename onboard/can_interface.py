@@ -1,0 +1,52 @@
+"""The onboard computer's one connection to the vehicle bus: polls frames and routes them to the
+CANopen master and the sensor decoders; counts what nobody understands."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import can
+
+from onboard.canopen_master import CanopenMaster
+from onboard.sensor_frames import SensorFrames
+
+
+class CanInterface:
+    def __init__(self, bus: can.BusABC) -> None:
+        self.bus = bus
+        self.frames_received = 0
+        self.frames_unknown = 0
+        self.frames_invalid = 0  # error, remote or extended-id frames: not part of this bus' protocol
+        self.frames_sent = 0
+        self.send_errors = 0
+        self._handlers: list[Callable[[int, bytes, int], bool]] = []
+
+    def route_to(self, master: CanopenMaster, sensors: SensorFrames) -> None:
+        self._handlers = [master.handle, sensors.handle]
+
+    def send(self, cob_id: int, data: bytes) -> None:
+        try:
+            self.bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False, check=False))
+            self.frames_sent += 1
+        except can.CanError:
+            # A full transmit queue or a bus-off controller: the frame is lost; the watchdogs see it.
+            self.send_errors += 1
+
+    def poll(self, now_us: int) -> int:
+        """Deliver every frame that has arrived; returns how many."""
+        n = 0
+        recv = self.bus.recv
+        while (msg := recv(0.0)) is not None:
+            n += 1
+            if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+                self.frames_invalid += 1
+                continue
+            data = bytes(msg.data)
+            cob_id = msg.arbitration_id
+            for handler in self._handlers:
+                if handler(cob_id, data, now_us):
+                    break
+            else:
+                self.frames_unknown += 1
+        self.frames_received += n
+        return n

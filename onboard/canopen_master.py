@@ -1,0 +1,305 @@
+"""CANopen master of the wheel drives: boot, configuration, CiA 402 enabling, SYNC, heartbeat watch.
+
+Non-blocking throughout (it advances one step per wheel-loop cycle), so the same code runs in the
+lockstep bench and against a real bus. Sequence (docs/architecture.md, 'CAN side'):
+reset communication -> every boot-up seen -> SDO configuration and reads -> NMT start -> 402 enable
+-> OPERATIONAL. A missing heartbeat, an EMCY, a drive dropping out of 'operation enabled', or a step
+that times out latches FAULT: every drive gets quick stop and zero torque.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from interfaces import rates
+from interfaces.can import layout
+from interfaces.can.canopen_protocol import NmtCommand, NmtState
+from interfaces.can.cia402 import MODE_CYCLIC_SYNC_TORQUE, Controlword, DriveState, decode_statusword
+from onboard.sdo_client import SdoClient
+
+_EMCY = struct.Struct("<HB5s")
+
+
+class MasterPhase(Enum):
+    RESETTING = "resetting"
+    WAITING_BOOT = "waiting for boot-up"
+    CONFIGURING = "configuring"
+    ENABLING = "enabling"
+    OPERATIONAL = "operational"
+    FAULT = "fault"
+
+
+@dataclass(frozen=True)
+class MasterConfig:
+    heartbeat_period_ms: int = rates.DRIVE_HEARTBEAT_PERIOD_MS
+    consumer_timeout_ms: int = rates.HEARTBEAT_CONSUMER_TIMEOUT_MS
+    max_torque_permille: int = 2000
+    boot_timeout_ms: int = 2000
+    enable_timeout_ms: int = 1000
+
+
+@dataclass(frozen=True)
+class MasterFault:
+    kind: str  # "heartbeatLost", "driveFault", "bootTimeout", "sdoFailed", "enableTimeout"
+    node_id: int
+    description: str
+
+
+@dataclass
+class DriveStatus:
+    node_id: int
+    wheel: str
+    booted: bool = False
+    nmt_state: NmtState | None = None
+    last_heartbeat_us: int | None = None
+    drive_state: DriveState | None = None
+    mode_display: int = 0
+    position_counts: int = 0
+    velocity_counts_s: int = 0
+    tpdo1_us: int | None = None
+    tpdo1_count: int = 0
+    rated_torque_nm: float | None = None
+    counts_per_rev: int | None = None
+    emcy_code: int = 0
+    configured: bool = False
+    fault_reset_toggle: bool = False
+
+
+@dataclass
+class MasterStats:
+    syncs_sent: int = 0
+    rpdos_sent: int = 0
+    tpdos_received: int = 0
+    heartbeats_received: int = 0
+    emcy_received: int = 0
+    malformed_frames: int = 0
+    faults: list[MasterFault] = field(default_factory=list)
+
+
+class CanopenMaster:
+    def __init__(self, send: Callable[[int, bytes], None], node_ids: Sequence[int] = layout.DRIVE_NODE_IDS,
+                 config: MasterConfig = MasterConfig()) -> None:
+        self._send = send
+        self.config = config
+        self.drives = {nid: DriveStatus(nid, layout.WHEEL_OF_NODE.get(nid, f"node{nid}")) for nid in node_ids}
+        self._order = list(node_ids)
+        self.sdo = SdoClient(send)
+        self.phase = MasterPhase.RESETTING
+        self._phase_since_us = 0
+        self.stats = MasterStats()
+        self._rpdo = layout.rpdo1()
+        self._tpdo1 = layout.tpdo1()
+        self._tpdo2 = layout.tpdo2()
+        self._configured_at_us: int | None = None
+        self._resets = 0
+
+    # -- receive -----------------------------------------------------------------------------------
+    def handle(self, cob_id: int, data: bytes, now_us: int) -> bool:
+        """Consume a frame addressed to the master; False if it is not one of the drives' frames."""
+        function, node_id = layout.node_of(cob_id)
+        drive = self.drives.get(node_id)
+        if drive is None:
+            return False
+        if function == layout.COB_TPDO1_BASE:
+            if len(data) != self._tpdo1.packer.size:
+                self.stats.malformed_frames += 1
+                return True
+            drive.position_counts, drive.velocity_counts_s = self._tpdo1.unpack(data)
+            drive.tpdo1_us = now_us
+            drive.tpdo1_count += 1
+            self.stats.tpdos_received += 1
+        elif function == layout.COB_TPDO2_BASE:
+            if len(data) != self._tpdo2.packer.size:
+                self.stats.malformed_frames += 1
+                return True
+            statusword, drive.mode_display = self._tpdo2.unpack(data)
+            try:
+                drive.drive_state = decode_statusword(statusword)
+            except ValueError:
+                self.stats.malformed_frames += 1
+            self.stats.tpdos_received += 1
+        elif function == layout.COB_HEARTBEAT_BASE:
+            if len(data) != 1:
+                self.stats.malformed_frames += 1
+                return True
+            self.stats.heartbeats_received += 1
+            try:
+                state = NmtState(data[0])
+            except ValueError:
+                self.stats.malformed_frames += 1
+                return True
+            drive.nmt_state = state
+            drive.last_heartbeat_us = now_us
+            if state is NmtState.BOOT_UP:
+                drive.booted = True
+                if self.phase in (MasterPhase.CONFIGURING, MasterPhase.ENABLING, MasterPhase.OPERATIONAL):
+                    self._fault("driveFault", node_id, f"drive {node_id} ({drive.wheel}) rebooted unexpectedly", now_us)
+        elif function == layout.COB_SDO_TX_BASE:
+            if not self.sdo.on_response(node_id, data):
+                self.stats.malformed_frames += 1
+        elif function == layout.COB_EMCY_BASE and cob_id != layout.COB_SYNC:
+            if len(data) != 8:
+                self.stats.malformed_frames += 1
+                return True
+            code, _register, _ = _EMCY.unpack(data)
+            drive.emcy_code = code
+            self.stats.emcy_received += 1
+            if code != 0:
+                self._fault("driveFault", node_id, f"drive {node_id} ({drive.wheel}) EMCY 0x{code:04X}", now_us)
+        else:
+            return False
+        return True
+
+    # -- the state machine -------------------------------------------------------------------------
+    def step(self, now_us: int) -> None:
+        phase = self.phase
+        if phase is MasterPhase.RESETTING:
+            for d in self.drives.values():
+                d.booted = False
+            self._nmt(NmtCommand.RESET_COMMUNICATION, 0)
+            self._enter(MasterPhase.WAITING_BOOT, now_us)
+        elif phase is MasterPhase.WAITING_BOOT:
+            if all(d.booted for d in self.drives.values()):
+                self._configure_all()
+                self._enter(MasterPhase.CONFIGURING, now_us)
+            elif now_us - self._phase_since_us > self.config.boot_timeout_ms * 1000:
+                missing = [d.node_id for d in self.drives.values() if not d.booted]
+                if self._resets < 1:
+                    self._resets += 1
+                    self._enter(MasterPhase.RESETTING, now_us)
+                else:
+                    self._fault("bootTimeout", missing[0], f"no boot-up from drive(s) {missing}", now_us)
+        elif phase is MasterPhase.CONFIGURING:
+            self.sdo.step(now_us)
+            if self.sdo.idle and all(d.configured for d in self.drives.values()):
+                self._nmt(NmtCommand.START, 0)
+                self._configured_at_us = now_us
+                self._enter(MasterPhase.ENABLING, now_us)
+        elif phase is MasterPhase.ENABLING:
+            if all(d.drive_state is DriveState.OPERATION_ENABLED for d in self.drives.values()):
+                self._enter(MasterPhase.OPERATIONAL, now_us)
+            elif now_us - self._phase_since_us > self.config.enable_timeout_ms * 1000:
+                laggard = next(d for d in self.drives.values() if d.drive_state is not DriveState.OPERATION_ENABLED)
+                stuck = laggard.drive_state.value if laggard.drive_state else "unknown"
+                self._fault("enableTimeout", laggard.node_id, f"drive {laggard.node_id} stuck in '{stuck}'", now_us)
+        elif phase is MasterPhase.OPERATIONAL:
+            for d in self.drives.values():
+                if d.drive_state is not DriveState.OPERATION_ENABLED:
+                    state = d.drive_state.value if d.drive_state else "unknown"
+                    self._fault("driveFault", d.node_id, f"drive {d.node_id} ({d.wheel}) left operation: {state}",
+                                now_us)
+                    break
+        if self._configured_at_us is not None and self.phase is not MasterPhase.FAULT:
+            self._watch_heartbeats(now_us)
+
+    def _watch_heartbeats(self, now_us: int) -> None:
+        timeout_us = self.config.consumer_timeout_ms * 1000
+        for d in self.drives.values():
+            last = d.last_heartbeat_us if d.last_heartbeat_us is not None else self._configured_at_us
+            assert last is not None
+            if now_us - last > timeout_us:
+                self._fault("heartbeatLost", d.node_id,
+                            f"no heartbeat from drive {d.node_id} ({d.wheel}) for {(now_us - last) // 1000} ms", now_us)
+                return
+
+    def _configure_all(self) -> None:
+        cfg = self.config
+        for d in self.drives.values():
+            nid = d.node_id
+            fail = self._sdo_failure(nid)
+            self.sdo.write(nid, 0x1017, 0, cfg.heartbeat_period_ms, 2, fail)
+            self.sdo.write(nid, 0x6060, 0, MODE_CYCLIC_SYNC_TORQUE, 1, fail, signed=True)
+            self.sdo.write(nid, 0x6072, 0, cfg.max_torque_permille, 2, fail)
+            self.sdo.read(nid, 0x6076, 0, self._on_rated_torque(d))
+            self.sdo.read(nid, 0x608F, 1, self._on_resolution(d))
+
+    def _sdo_failure(self, node_id: int) -> Callable[[bytes | None, str | None], None]:
+        def done(_data: bytes | None, error: str | None) -> None:
+            if error is not None:
+                self._fault("sdoFailed", node_id, error, self._phase_since_us)
+        return done
+
+    def _on_rated_torque(self, d: DriveStatus) -> Callable[[bytes | None, str | None], None]:
+        def done(data: bytes | None, error: str | None) -> None:
+            if error is not None or data is None:
+                self._fault("sdoFailed", d.node_id, error or "empty answer", self._phase_since_us)
+                return
+            d.rated_torque_nm = int.from_bytes(data, "little") / 1000.0
+        return done
+
+    def _on_resolution(self, d: DriveStatus) -> Callable[[bytes | None, str | None], None]:
+        def done(data: bytes | None, error: str | None) -> None:
+            if error is not None or data is None:
+                self._fault("sdoFailed", d.node_id, error or "empty answer", self._phase_since_us)
+                return
+            d.counts_per_rev = int.from_bytes(data, "little")
+            d.configured = d.rated_torque_nm is not None and d.counts_per_rev > 0
+        return done
+
+    # -- cyclic output -----------------------------------------------------------------------------
+    def send_cycle(self, torques_nm: np.ndarray) -> None:
+        """One wheel-loop cycle's output: RPDO1 to every drive, then SYNC (so the drives latch this
+        cycle's data on it). Before OPERATIONAL only the enable sequence's controlwords go out."""
+        if self.phase in (MasterPhase.ENABLING, MasterPhase.OPERATIONAL, MasterPhase.FAULT):
+            for i, nid in enumerate(self._order):
+                d = self.drives[nid]
+                controlword = self._controlword_for(d)
+                torque = 0
+                if self.phase is MasterPhase.OPERATIONAL and d.rated_torque_nm:
+                    limit = self.config.max_torque_permille
+                    torque = max(-limit, min(limit, round(float(torques_nm[i]) * 1000.0 / d.rated_torque_nm)))
+                self._send(layout.COB_RPDO1_BASE + nid, self._rpdo.pack(controlword, torque))
+                self.stats.rpdos_sent += 1
+        if self.phase is not MasterPhase.WAITING_BOOT and self.phase is not MasterPhase.RESETTING:
+            self._send(layout.COB_SYNC, b"")
+            self.stats.syncs_sent += 1
+
+    def _controlword_for(self, d: DriveStatus) -> int:
+        if self.phase is MasterPhase.FAULT:
+            return int(Controlword.QUICK_STOP)
+        state = d.drive_state
+        if state is DriveState.FAULT:
+            # fault reset acts on a rising edge of bit 7: alternate 0 and 0x80
+            d.fault_reset_toggle = not d.fault_reset_toggle
+            return int(Controlword.FAULT_RESET) if d.fault_reset_toggle else 0
+        if state is DriveState.SWITCH_ON_DISABLED:
+            return int(Controlword.SHUTDOWN)
+        if state is DriveState.READY_TO_SWITCH_ON:
+            return int(Controlword.SWITCH_ON)
+        return int(Controlword.ENABLE_OPERATION)
+
+    # -- measurements ------------------------------------------------------------------------------
+    def wheel_speeds_rad_s(self) -> np.ndarray:
+        out = np.zeros(len(self._order))
+        for i, nid in enumerate(self._order):
+            d = self.drives[nid]
+            if d.counts_per_rev:
+                out[i] = d.velocity_counts_s * 2.0 * math.pi / d.counts_per_rev
+        return out
+
+    @property
+    def operational(self) -> bool:
+        return self.phase is MasterPhase.OPERATIONAL
+
+    @property
+    def faulted(self) -> bool:
+        return self.phase is MasterPhase.FAULT
+
+    # -- helpers -----------------------------------------------------------------------------------
+    def _nmt(self, command: NmtCommand, node_id: int) -> None:
+        self._send(layout.COB_NMT, bytes([command, node_id]))
+
+    def _enter(self, phase: MasterPhase, now_us: int) -> None:
+        self.phase = phase
+        self._phase_since_us = now_us
+
+    def _fault(self, kind: str, node_id: int, description: str, now_us: int) -> None:
+        self.stats.faults.append(MasterFault(kind, node_id, description))
+        if self.phase is not MasterPhase.FAULT:
+            self._enter(MasterPhase.FAULT, now_us)

@@ -1,0 +1,225 @@
+"""Planar EKF fusing wheel odometry and a gyro, built on filterpy's ExtendedKalmanFilter.
+
+State (7): [x_m, y_m, yaw_rad, vx_m_s, vy_m_s, yaw_rate_rad_s, gyro_bias_rad_s]; position and yaw in
+the world frame, velocities in the body frame. The motion model is omnidirectional constant velocity:
+a Mecanum vehicle slides sideways, so (unlike a differential-drive model) nothing forces vy to zero.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+from scipy.stats import chi2
+
+from onboard.kinematics import wrap_angle_rad
+
+STATE_DIM = 7
+X, Y, YAW, VX, VY, YAW_RATE, GYRO_BIAS = range(STATE_DIM)
+
+# Both measurement models are linear in the state: H is constant.
+_H_ODOMETRY = np.zeros((3, STATE_DIM))
+_H_ODOMETRY[0, VX] = _H_ODOMETRY[1, VY] = _H_ODOMETRY[2, YAW_RATE] = 1.0
+_H_GYRO = np.zeros((1, STATE_DIM))
+_H_GYRO[0, YAW_RATE] = _H_GYRO[0, GYRO_BIAS] = 1.0
+
+
+@dataclass(frozen=True)
+class EkfParams:
+    # Process noise, continuous-time spectral densities (the values are their square roots).
+    accel_noise_m_s2: float = 0.5  # drives the random walk of vx and vy
+    yaw_accel_noise_rad_s2: float = 1.0  # drives the random walk of the yaw rate
+    gyro_bias_walk_rad_s: float = 1e-4  # random walk of the gyro bias
+    # Initial standard deviations.
+    initial_position_std_m: float = 0.01
+    initial_yaw_std_rad: float = 0.01
+    initial_velocity_std_m_s: float = 0.05
+    initial_bias_std_rad_s: float = 0.01
+    # Measurement standard deviations.
+    odometry_velocity_std_m_s: float = 0.02
+    odometry_yaw_rate_std_rad_s: float = 0.05
+    gyro_std_rad_s: float = 0.005
+    gate_sigma: float = 5.0  # innovation gate, in standard deviations of a 1-D measurement
+    initial_yaw_rate_std_rad_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not (value > 0.0 and math.isfinite(value)):
+                raise ValueError(f"EkfParams.{f.name} must be positive and finite, got {value}")
+
+
+def gate_threshold(gate_sigma: float, dim: int) -> float:
+    """Mahalanobis-squared threshold above which an innovation of `dim` components is rejected.
+
+    For one component it is gate_sigma² (as PX4 EKF2: innov² / (gate² S) > 1). For n components the
+    squared distance is chi-square with n degrees of freedom, so the threshold is the chi-square
+    quantile with the same false-rejection probability as ±gate_sigma in 1-D (5 sigma: 5.7e-7), not
+    gate_sigma² itself, which would reject far more often as n grows.
+    """
+    false_rejection = math.erfc(gate_sigma / math.sqrt(2.0))
+    return gate_sigma**2 if dim == 1 else float(chi2.isf(false_rejection, dim))
+
+
+class _BodyVelocityEkf(ExtendedKalmanFilter):  # type: ignore[misc]  # filterpy ships no type hints
+    """filterpy's EKF with the nonlinear state prediction; filterpy propagates P with F (our Jacobian)."""
+
+    x: np.ndarray  # column (7, 1), as filterpy keeps it
+
+    def __init__(self) -> None:
+        super().__init__(dim_x=STATE_DIM, dim_z=3)
+        self.dt_s = 0.0
+
+    def predict_x(self, u: object = 0) -> None:
+        x = self.x[:, 0]
+        yaw, vx, vy = x[YAW], x[VX], x[VY]
+        c, s = math.cos(yaw), math.sin(yaw)
+        new = x.copy()
+        new[X] += (vx * c - vy * s) * self.dt_s
+        new[Y] += (vx * s + vy * c) * self.dt_s
+        new[YAW] = wrap_angle_rad(yaw + x[YAW_RATE] * self.dt_s)
+        self.x = new.reshape(STATE_DIM, 1)
+
+
+class PlanarEkf:
+    """Pose, body velocity and gyro bias of one vehicle; predict at the estimation rate, then fuse."""
+
+    def __init__(
+        self,
+        params: EkfParams,
+        x_m: float = 0.0,
+        y_m: float = 0.0,
+        yaw_rad: float = 0.0,
+        *,
+        vx_m_s: float = 0.0,
+        vy_m_s: float = 0.0,
+        yaw_rate_rad_s: float = 0.0,
+    ) -> None:
+        self.params = params
+        self.rejected_odometry = 0
+        self.rejected_gyro = 0
+        self._odometry_threshold = gate_threshold(params.gate_sigma, 3)
+        self._gyro_threshold = gate_threshold(params.gate_sigma, 1)
+        self._r_odometry = np.diag(
+            [params.odometry_velocity_std_m_s**2] * 2 + [params.odometry_yaw_rate_std_rad_s**2]
+        )
+        self._r_gyro = np.array([[params.gyro_std_rad_s**2]])
+        # Continuous process noise density: only the velocities and the bias are driven.
+        self._qc = np.diag(
+            [0.0, 0.0, 0.0, params.accel_noise_m_s2**2, params.accel_noise_m_s2**2,
+             params.yaw_accel_noise_rad_s2**2, params.gyro_bias_walk_rad_s**2]
+        )
+        self._kf = _BodyVelocityEkf()
+        self._kf.P[GYRO_BIAS, GYRO_BIAS] = params.initial_bias_std_rad_s**2
+        self.reset(x_m, y_m, yaw_rad, vx_m_s=vx_m_s, vy_m_s=vy_m_s, yaw_rate_rad_s=yaw_rate_rad_s)
+
+    def reset(
+        self,
+        x_m: float,
+        y_m: float,
+        yaw_rad: float,
+        *,
+        vx_m_s: float = 0.0,
+        vy_m_s: float = 0.0,
+        yaw_rate_rad_s: float = 0.0,
+    ) -> None:
+        """Re-initialise pose and velocity with the initial uncertainty.
+
+        The gyro bias estimate and its variance are kept: they belong to the sensor, not to the pose,
+        and take about a minute of driving to learn.
+        """
+        p = self.params
+        bias = float(self._kf.x[GYRO_BIAS, 0])
+        bias_var = float(self._kf.P[GYRO_BIAS, GYRO_BIAS])
+        x = np.array([x_m, y_m, wrap_angle_rad(yaw_rad), vx_m_s, vy_m_s, yaw_rate_rad_s, bias])
+        self._kf.x = x.reshape(STATE_DIM, 1)
+        self._kf.P = np.diag(
+            [p.initial_position_std_m**2, p.initial_position_std_m**2, p.initial_yaw_std_rad**2,
+             p.initial_velocity_std_m_s**2, p.initial_velocity_std_m_s**2,
+             p.initial_yaw_rate_std_rad_s**2, bias_var]
+        )
+
+    def predict(self, dt_s: float) -> None:
+        if not dt_s > 0.0:
+            raise ValueError(f"dt_s must be positive, got {dt_s}")
+        x = self._kf.x[:, 0]
+        yaw, vx, vy = x[YAW], x[VX], x[VY]
+        c, s = math.cos(yaw), math.sin(yaw)
+        # A = d f / d x of the continuous model; the Euler step x + f(x) dt has Jacobian I + A dt.
+        A = np.zeros((STATE_DIM, STATE_DIM))
+        A[X, YAW], A[X, VX], A[X, VY] = -vx * s - vy * c, c, -s
+        A[Y, YAW], A[Y, VX], A[Y, VY] = vx * c - vy * s, s, c
+        A[YAW, YAW_RATE] = 1.0
+        # Discrete Q from the density by the series of exp(A t) Qc exp(A t)^T integrated over dt: the
+        # dt² and dt³ terms carry the velocity noise into position and yaw (the constant-velocity Q).
+        qc = self._qc
+        Q = qc * dt_s + (A @ qc + qc @ A.T) * dt_s**2 / 2.0 + A @ qc @ A.T * dt_s**3 / 3.0
+        self._kf.F = np.eye(STATE_DIM) + A * dt_s
+        self._kf.Q = Q
+        self._kf.dt_s = dt_s
+        self._kf.predict()
+
+    def update_odometry(self, vx_m_s: float, vy_m_s: float, yaw_rate_rad_s: float) -> bool:
+        """Fuse the body twist from the wheels. False (and counted) if the gate rejected it."""
+        z = np.array([[vx_m_s], [vy_m_s], [yaw_rate_rad_s]])
+        accepted = self._fuse(z, _H_ODOMETRY, self._r_odometry, self._odometry_threshold)
+        if not accepted:
+            self.rejected_odometry += 1
+        return accepted
+
+    def update_gyro(self, yaw_rate_rad_s: float) -> bool:
+        """Fuse a gyro reading, modelled as the yaw rate plus the bias. False if gated out."""
+        z = np.array([[yaw_rate_rad_s]])
+        accepted = self._fuse(z, _H_GYRO, self._r_gyro, self._gyro_threshold)
+        if not accepted:
+            self.rejected_gyro += 1
+        return accepted
+
+    def _fuse(self, z: np.ndarray, H: np.ndarray, R: np.ndarray, threshold: float) -> bool:
+        # No measured quantity is an angle, so the innovation needs no wrapping; the yaw state does.
+        innovation = z - H @ self._kf.x
+        S = H @ self._kf.P @ H.T + R
+        if (innovation.T @ np.linalg.solve(S, innovation)).item() > threshold:
+            return False
+        self._kf.update(z, HJacobian=lambda _x: H, Hx=lambda x: H @ x, R=R)
+        self._kf.x[YAW, 0] = wrap_angle_rad(float(self._kf.x[YAW, 0]))
+        return True
+
+    @property
+    def x_m(self) -> float:
+        return float(self._kf.x[X, 0])
+
+    @property
+    def y_m(self) -> float:
+        return float(self._kf.x[Y, 0])
+
+    @property
+    def yaw_rad(self) -> float:
+        return wrap_angle_rad(float(self._kf.x[YAW, 0]))
+
+    @property
+    def velocity_body(self) -> tuple[float, float, float]:
+        """(vx_m_s, vy_m_s, yaw_rate_rad_s) in the body frame."""
+        x = self._kf.x[:, 0]
+        return float(x[VX]), float(x[VY]), float(x[YAW_RATE])
+
+    @property
+    def gyro_bias_rad_s(self) -> float:
+        return float(self._kf.x[GYRO_BIAS, 0])
+
+    @property
+    def state(self) -> np.ndarray:
+        """Copy of the state vector (7,), in the order of the module docstring; yaw already wrapped."""
+        return np.array(self._kf.x[:, 0], dtype=np.float64, copy=True)
+
+    @property
+    def covariance(self) -> np.ndarray:
+        return np.array(self._kf.P, dtype=np.float64, copy=True)
+
+    @property
+    def position_std_m(self) -> float:
+        """Standard deviation along the worst horizontal direction."""
+        block = self._kf.P[:2, :2]
+        return math.sqrt(max(float(np.linalg.eigvalsh(0.5 * (block + block.T))[-1]), 0.0))

@@ -1,0 +1,399 @@
+"""Holonomic route follower: drives a Mecanum vehicle along a polyline of nodes and stops on the last.
+
+The command is a translation along the path plus a correction toward it, so the vehicle need not turn
+to follow the path; the heading is controlled on its own, toward the final node's orientation.
+
+Speed along the path: the envelope min(v_max, speed limit, sqrt(2 stop_decel remaining)) is realised
+as a jerk-limited, time-optimal progress profile (ruckig, position interface), replanned at every call
+from the measured progress, that enters each rounded corner at its speed. Fed the raw envelope, the
+jerk-limited motion layer (`onboard.motion.TwistProfile`) overshot the goal by 0.1-0.3 m on legs up to
+2 m. The profile stays under the envelope: braking at no more than stop_decel keeps v <= sqrt(2 a d).
+
+The motion layer trails its target by about dt + a / (2 j) (0.3 s for the MX-1). Speed, path direction
+and heading are therefore taken that far ahead, so the vehicle behind it stays on the path.
+
+Corners are rounded by taking the path direction as the chord over one lookahead length centred on the
+projected point; the speed through each rounding holds its lateral acceleration to stop_decel.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+from ruckig import InputParameter, Result, Ruckig, RuckigError, Trajectory
+
+from interfaces.rates import RATES
+from interfaces.vehicle import MotionLimits
+from onboard.kinematics import wrap_angle_rad
+
+NAVIGATION_PERIOD_S = RATES["navigation"].period_us / 1e6
+_MIN_SEGMENT_M = 1e-6  # consecutive nodes closer than this are one node
+_MIN_PLANNED_SPEED_M_S = 1e-3  # ruckig needs a positive speed limit; the output cap still applies
+
+
+@dataclass(frozen=True)
+class FollowerParams:
+    lookahead_m: float = 0.4  # corner rounding: the path direction is the chord over this length
+    cross_track_gain: float = 2.0  # 1/s: lateral correction speed per metre off the path
+    heading_gain: float = 1.5  # 1/s: yaw rate per radian of heading error
+    arrival_tolerance_m: float = 0.05
+    arrival_speed_m_s: float = 0.05
+    stop_decel_m_s2: float = 0.4  # braking along the path, and the lateral budget in rounded corners
+    arrival_heading_tolerance_rad: float = 0.05
+    # Turning at w while translating at v rotates the body-frame velocity at v w (m/s²), which the motion
+    # layer must follow within its acceleration limit; the yaw rate is held so that v w stays within
+    # this share of max_accel_m_s2, or the path is lost while the vehicle turns.
+    turning_accel_share: float = 0.5
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not (value > 0.0 and math.isfinite(value)):
+                raise ValueError(f"FollowerParams.{f.name} must be positive and finite, got {value}")
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    x_m: float
+    y_m: float
+    theta_rad: float | None  # heading to hold on arrival; None: keep the heading at the start
+
+
+class _ProgressProfile:
+    """Jerk-limited progress along the path (1 DOF). Its speed and acceleration carry over between
+    calls; its position is the measured progress each time, so every plan starts where the vehicle is."""
+
+    def __init__(self, limits: MotionLimits, stop_decel_m_s2: float, dt_s: float) -> None:
+        self._otg = Ruckig(1, dt_s)
+        self._dt_s = dt_s
+        # The motion layer reaches each new target speed with zero acceleration, so on a ramp it trails
+        # its target by about a / (2 j) (0.25 s for the MX-1): the command is taken that much ahead.
+        self.lead_s = dt_s + limits.max_accel_m_s2 / (2.0 * limits.max_jerk_m_s3)
+        self._input = InputParameter(1)
+        self._input.max_acceleration = [limits.max_accel_m_s2]
+        self._input.min_acceleration = [-stop_decel_m_s2]
+        self._input.max_jerk = [limits.max_jerk_m_s3]
+        self.errors = 0
+        self.reset()
+
+    def reset(self) -> None:
+        self.speed_m_s = 0.0  # the profile's own state one period on
+        self.accel_m_s2 = 0.0
+        self.command_m_s = 0.0  # its speed one lead time on: what the motion layer is asked for
+
+    def plan(
+        self, progress_m: float, target_m: float, target_speed_m_s: float, max_speed_m_s: float
+    ) -> Trajectory | None:
+        """Time-optimal trajectory from the present state to (target_m, target_speed_m_s); None on error."""
+        max_speed_m_s = max(max_speed_m_s, _MIN_PLANNED_SPEED_M_S)
+        inp = self._input
+        inp.current_position = [progress_m]
+        inp.current_velocity = [self.speed_m_s]
+        inp.current_acceleration = [self.accel_m_s2]
+        inp.target_position = [target_m]
+        inp.target_velocity = [min(target_speed_m_s, max_speed_m_s)]
+        inp.max_velocity = [max_speed_m_s]
+        trajectory = Trajectory(1)
+        try:
+            result = self._otg.calculate(inp, trajectory)
+        except RuckigError:
+            return None
+        return trajectory if result in (Result.Working, Result.Finished) else None
+
+    def advance(self, trajectory: Trajectory) -> None:
+        _, velocity, acceleration = trajectory.at_time(min(self._dt_s, trajectory.duration))
+        self.speed_m_s, self.accel_m_s2 = float(velocity[0]), float(acceleration[0])
+        _, velocity, _ = trajectory.at_time(min(self.lead_s, trajectory.duration))
+        self.command_m_s = float(velocity[0])
+
+
+class RouteFollower:
+    _goal: Waypoint | None
+    _target_heading_rad: float | None
+
+    def __init__(
+        self,
+        limits: MotionLimits,
+        params: FollowerParams = FollowerParams(),
+        dt_s: float = NAVIGATION_PERIOD_S,
+    ) -> None:
+        """dt_s: the period at which `command` is called (the navigation rate group by default)."""
+        if not dt_s > 0.0:
+            raise ValueError(f"dt_s must be positive, got {dt_s}")
+        self.limits = limits
+        self.params = params
+        self._profile = _ProgressProfile(limits, params.stop_decel_m_s2, dt_s)
+        self._yaw_lead_s = dt_s / 2.0 + limits.max_yaw_accel_rad_s2 / (2.0 * limits.max_yaw_jerk_rad_s3)
+        self.clear()
+
+    # --- path ---------------------------------------------------------------------------------------
+
+    def set_path(self, waypoints: list[Waypoint]) -> None:
+        """Follow waypoints[0] -> waypoints[1] -> ... and stop on the last.
+
+        With a single waypoint the path runs from the pose of the next `command` call to it. The heading
+        target is the last waypoint's theta, or else the heading at the next `command` call. A new path
+        while one is active keeps the present speed along the path (an order update while driving).
+        """
+        if not waypoints:
+            raise ValueError("a path needs at least one waypoint")
+        points: list[tuple[float, float]] = []
+        for w in waypoints:
+            if not (math.isfinite(w.x_m) and math.isfinite(w.y_m)):
+                raise ValueError(f"waypoint not finite: {w}")
+            if not points or math.dist(points[-1], (w.x_m, w.y_m)) > _MIN_SEGMENT_M:
+                points.append((w.x_m, w.y_m))
+        if not self.active:
+            self._profile.reset()
+        self._goal = waypoints[-1]
+        theta = self._goal.theta_rad
+        self._target_heading_rad = None if theta is None else wrap_angle_rad(theta)
+        self._active = True
+        self._segment_index = 0
+        self._cross_track_m = 0.0
+        self._points = np.array(points, dtype=np.float64)
+        if len(points) >= 2:
+            self._build_geometry()
+        else:
+            self._remaining_m = 0.0  # not known until the start pose is: see command()
+
+    def clear(self) -> None:
+        self._active = False
+        self._goal = None
+        self._target_heading_rad = None
+        self._points = np.zeros((0, 2))
+        self._segment_index = 0
+        self._cross_track_m = 0.0
+        self._remaining_m = 0.0
+        self._last_yaw_rate = 0.0
+        self._zone_speed_m_s: float | None = None  # speed of the rounding zone the vehicle is in
+        self._profile.reset()
+
+    def _build_geometry(self) -> None:
+        p = self.params
+        deltas = np.diff(self._points, axis=0)
+        self._lengths = np.hypot(deltas[:, 0], deltas[:, 1])
+        self._directions = deltas / self._lengths[:, None]
+        self._starts_m = np.concatenate([[0.0], np.cumsum(self._lengths)[:-1]])  # arc length of each node
+        self._total_m = float(np.sum(self._lengths))
+        self._remaining_m = self._total_m
+        # Each interior node that turns gets a rounding zone of one lookahead centred on it. A circular
+        # arc tangent to both legs half a lookahead from the node has radius (L/2) / tan(turn/2); the
+        # speed in the zone holds v²/R to stop_decel.
+        half_l = p.lookahead_m / 2.0
+        zones: list[tuple[float, float]] = []  # (start of the zone along the path, speed in it)
+        for j in range(1, len(self._points) - 1):
+            cos_turn = float(np.clip(self._directions[j - 1] @ self._directions[j], -1.0, 1.0))
+            tan_half = math.tan(math.acos(cos_turn) / 2.0)
+            speed = math.sqrt(p.stop_decel_m_s2 * half_l / tan_half) if tan_half > 0.0 else math.inf
+            if speed < self.limits.max_speed_m_s:
+                zones.append((float(self._starts_m[j]) - half_l, speed))
+        # Backward pass: the entry speed of each zone must still allow braking into every later zone
+        # and to rest on the goal (jerk included, as the profile brakes).
+        self._zones: list[tuple[float, float, float]] = []  # (start, speed inside, allowed entry speed)
+        next_start_m, next_speed = self._total_m, 0.0
+        for start_m, speed in reversed(zones):
+            allowed = min(speed, self._braking_speed(max(next_start_m - start_m, 0.0), next_speed))
+            self._zones.insert(0, (start_m, speed, allowed))
+            next_start_m, next_speed = start_m, allowed
+
+    # --- control ------------------------------------------------------------------------------------
+
+    def command(
+        self, x_m: float, y_m: float, yaw_rad: float, speed_limit_m_s: float | None = None
+    ) -> tuple[float, float, float]:
+        """Body-frame twist (vx_m_s, vy_m_s, yaw_rate_rad_s) toward and along the path."""
+        if not self._active:
+            return 0.0, 0.0, 0.0
+        if self._target_heading_rad is None:
+            self._target_heading_rad = wrap_angle_rad(yaw_rad)
+        if len(self._points) == 1:
+            self._points = np.vstack([[x_m, y_m], self._points])
+            if math.dist(self._points[0], self._points[1]) <= _MIN_SEGMENT_M:
+                self._points[0, 0] -= 2 * _MIN_SEGMENT_M  # already there: a tiny segment ending on it
+            self._build_geometry()
+
+        position = np.array([x_m, y_m], dtype=np.float64)
+        i, along_m, cross_m = self._project(position)
+        s_m = float(self._starts_m[i]) + along_m
+        self._remaining_m = max(self._total_m - s_m, 0.0)
+        self._cross_track_m = cross_m
+
+        p, lim = self.params, self.limits
+        cap_m_s = lim.max_speed_m_s if speed_limit_m_s is None else min(lim.max_speed_m_s, speed_limit_m_s)
+        cap_m_s = max(cap_m_s, 0.0)
+        normal = np.array([-self._directions[i, 1], self._directions[i, 0]])  # left of the path
+        correction_m_s = float(np.clip(-p.cross_track_gain * cross_m, -cap_m_s, cap_m_s))
+        along_cap_m_s = math.sqrt(max(cap_m_s**2 - correction_m_s**2, 0.0))
+        along_m_s = self._along_speed(s_m, along_cap_m_s)
+        # The direction is taken where the vehicle will be once the motion layer has caught up, so
+        # that it starts into a rounded corner in time.
+        tangent = self._tangent(s_m + along_m_s * self._profile.lead_s, i)
+        velocity = along_m_s * tangent + correction_m_s * normal
+        speed = float(np.hypot(velocity[0], velocity[1]))
+        if speed > cap_m_s:  # the rounded tangent is not normal to the correction near corners
+            velocity *= cap_m_s / speed
+            speed = cap_m_s
+
+        # While braking the vehicle is still faster than its command: the profile's own speed is closer.
+        speed_estimate = max(speed, abs(self._profile.speed_m_s))
+        turning_budget = p.turning_accel_share * lim.max_accel_m_s2
+        if self._zone_speed_m_s is not None:  # a rounding already uses v²/R of the acceleration
+            lateral = p.stop_decel_m_s2 * (speed_estimate / self._zone_speed_m_s) ** 2
+            turning_budget = min(turning_budget, max(lim.max_accel_m_s2 - lateral, 0.1 * lim.max_accel_m_s2))
+        max_yaw_rate = lim.max_yaw_rate_rad_s
+        if speed_estimate > 1e-9:
+            max_yaw_rate = min(max_yaw_rate, turning_budget / speed_estimate)
+        # Heading error from the heading predicted one motion-layer lag on (with the last command, which
+        # the vehicle is still catching up with): without it the P law overshoots through that lag.
+        predicted_yaw = yaw_rad + self._last_yaw_rate * self._yaw_lead_s
+        heading_error = wrap_angle_rad(self._target_heading_rad - predicted_yaw)
+        yaw_rate = float(np.clip(p.heading_gain * heading_error, -max_yaw_rate, max_yaw_rate))
+        self._last_yaw_rate = yaw_rate
+        # The body frame is taken at the heading the vehicle will have when the motion layer has caught
+        # up with this command, so that a turning vehicle still translates along the world direction.
+        frame_yaw = yaw_rad + yaw_rate * self._yaw_lead_s
+        c, s = math.cos(frame_yaw), math.sin(frame_yaw)
+        vx_m_s = c * velocity[0] + s * velocity[1]
+        vy_m_s = -s * velocity[0] + c * velocity[1]
+        return float(vx_m_s), float(vy_m_s), yaw_rate
+
+    def _along_speed(self, s_m: float, cap_m_s: float) -> float:
+        """Signed speed along the path (negative: back toward a goal already passed).
+
+        The profile aims at the start of the next rounding zone, to enter it at the zone's speed, and
+        otherwise at rest on the goal. A zone is only aimed at when the plan runs forward all the way:
+        from too close ruckig would reach the exact entry speed by backing up for a run-up or by
+        passing the entry and coming back. Then the goal is aimed at, with the speed limited to the
+        braking curve into each zone ahead.
+        """
+        goal_cap_m_s = cap_m_s
+        zone_target: tuple[float, float] | None = None
+        self._zone_speed_m_s = None
+        for start_m, speed, allowed in self._zones:
+            if s_m < start_m:
+                zone_target = zone_target or (start_m, allowed)
+                goal_cap_m_s = min(goal_cap_m_s, self._braking_speed(start_m - s_m, allowed))
+            elif s_m < start_m + self.params.lookahead_m:  # inside the rounding
+                cap_m_s = min(cap_m_s, speed)
+                goal_cap_m_s = min(goal_cap_m_s, speed)
+                self._zone_speed_m_s = speed
+        trajectory = None
+        if zone_target is not None:
+            trajectory = self._profile.plan(s_m, zone_target[0], zone_target[1], cap_m_s)
+            if trajectory is not None:
+                extent = trajectory.position_extrema[0]
+                if extent.min < s_m - 1e-6 or extent.max > zone_target[0] + 1e-6:
+                    trajectory = None
+        if trajectory is None:
+            trajectory = self._profile.plan(s_m, self._total_m, 0.0, goal_cap_m_s)
+        if trajectory is not None:
+            self._profile.advance(trajectory)
+            return min(max(self._profile.command_m_s, -cap_m_s), cap_m_s)
+        # Ruckig failed (counted in `profile_errors`): the plain envelope, restarted from it next time.
+        self._profile.errors += 1
+        remaining_m = self._total_m - s_m
+        speed = min(goal_cap_m_s, math.sqrt(2.0 * self.params.stop_decel_m_s2 * abs(remaining_m)))
+        speed = math.copysign(speed, remaining_m)
+        self._profile.speed_m_s = self._profile.command_m_s = speed
+        self._profile.accel_m_s2 = 0.0
+        return speed
+
+    def _braking_speed(self, distance_m: float, final_speed_m_s: float) -> float:
+        """Highest speed that still brakes to final_speed within distance_m, jerk included.
+
+        Braking at deceleration a whose onset is limited by jerk j covers v²/(2a) + v a/(2j) (exact for
+        a trapezoid in acceleration, an over-estimate for shorter stops); solved here for v.
+        """
+        a = self.params.stop_decel_m_s2
+        b = a**2 / self.limits.max_jerk_m_s3  # a/(2j) = b/(2a)
+        budget_m = distance_m + (final_speed_m_s**2 + b * final_speed_m_s) / (2.0 * a)
+        return (math.sqrt(b**2 + 8.0 * a * budget_m) - b) / 2.0
+
+    def arrived(self, x_m: float, y_m: float, yaw_rad: float, speed_m_s: float) -> bool:
+        if not self._active or self._goal is None:
+            return False
+        if math.hypot(x_m - self._goal.x_m, y_m - self._goal.y_m) > self.params.arrival_tolerance_m:
+            return False
+        if abs(speed_m_s) >= self.params.arrival_speed_m_s:
+            return False
+        target = self._target_heading_rad
+        tolerance = self.params.arrival_heading_tolerance_rad
+        return target is None or abs(wrap_angle_rad(target - yaw_rad)) <= tolerance
+
+    # --- geometry -----------------------------------------------------------------------------------
+
+    def _project(self, position: np.ndarray) -> tuple[int, float, float]:
+        """Segment, distance along it and signed cross-track distance (left positive).
+
+        The search only moves forward: from the present segment to the next while the next is at least as
+        close, so a path that passes near itself never pulls the vehicle back to an earlier segment.
+        """
+        last = len(self._lengths) - 1
+        i = self._segment_index
+        distance = self._distance_to_segment
+        while i < last and distance(position, i + 1) <= distance(position, i):
+            i += 1
+        self._segment_index = i
+        offset = position - self._points[i]
+        u = self._directions[i]
+        along_m = float(offset @ u)
+        # Before the first node and past the last one the line is extended, so a vehicle that starts
+        # behind the path or overshoots the goal sees its real along-track distance.
+        low = -math.inf if i == 0 else 0.0
+        high = math.inf if i == last else float(self._lengths[i])
+        along_m = min(max(along_m, low), high)
+        cross_m = float(u[0] * offset[1] - u[1] * offset[0])
+        return i, along_m, cross_m
+
+    def _distance_to_segment(self, position: np.ndarray, i: int) -> float:
+        offset = position - self._points[i]
+        along_m = min(max(float(offset @ self._directions[i]), 0.0), float(self._lengths[i]))
+        return float(np.hypot(*(offset - along_m * self._directions[i])))
+
+    def _point_at(self, s_m: float) -> np.ndarray:
+        s_m = min(max(s_m, 0.0), self._total_m)
+        j = int(np.searchsorted(self._starts_m, s_m, side="right")) - 1
+        point: np.ndarray = self._points[j] + (s_m - float(self._starts_m[j])) * self._directions[j]
+        return point
+
+    def _tangent(self, s_m: float, i: int) -> np.ndarray:
+        half_l = self.params.lookahead_m / 2.0
+        chord = self._point_at(s_m + half_l) - self._point_at(s_m - half_l)
+        length = float(np.hypot(chord[0], chord[1]))
+        # Straight through and at the path's ends the chord is the segment; it vanishes at a reversal.
+        if length < 0.5 * half_l:
+            return np.array(self._directions[i], dtype=np.float64)
+        tangent: np.ndarray = chord / length
+        return tangent
+
+    # --- state --------------------------------------------------------------------------------------
+
+    @property
+    def remaining_m(self) -> float:
+        """Path length left to the final waypoint at the last command (0 once past it)."""
+        return self._remaining_m
+
+    @property
+    def cross_track_error_m(self) -> float:
+        """Signed distance from the path at the last command, positive to the left of the path."""
+        return self._cross_track_m
+
+    @property
+    def segment_index(self) -> int:
+        return self._segment_index
+
+    @property
+    def active(self) -> bool:
+        return self._active
+
+    @property
+    def target_heading_rad(self) -> float | None:
+        return self._target_heading_rad
+
+    @property
+    def profile_errors(self) -> int:
+        """Calls on which ruckig failed and the plain speed envelope was used instead."""
+        return self._profile.errors

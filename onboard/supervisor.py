@@ -1,0 +1,90 @@
+"""The vehicle mode and the reasons for it, as VDA 5050 errors.
+
+BOOT until the drives are operational and the sensors speak; IDLE or AUTO (driving an order) while
+healthy; FAULT, latched, on anything the vehicle cannot drive safely with (drive fault, lost
+heartbeat, stale IMU or e-stop monitor); ESTOP while the e-stop is pressed and until it is released
+and a resume is asked for. Only AUTO lets the motion layer move the vehicle.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+
+from interfaces.vda5050 import Error, ErrorLevel, ErrorReference, EStop
+
+
+class Mode(StrEnum):
+    BOOT = "BOOT"
+    IDLE = "IDLE"
+    AUTO = "AUTO"
+    FAULT = "FAULT"
+    ESTOP = "ESTOP"
+
+
+@dataclass(frozen=True)
+class Health:
+    drives_operational: bool
+    drive_faults: tuple[tuple[str, int, str], ...]  # (kind, node id, description)
+    imu_fresh: bool
+    estop_fresh: bool
+    estop_pressed: bool
+
+
+class Supervisor:
+    def __init__(self) -> None:
+        self.mode = Mode.BOOT
+        self.faults: list[Error] = []
+        self._resume_requested = False
+        self.transitions: list[tuple[int, Mode]] = []
+
+    def request_resume(self) -> None:
+        self._resume_requested = True
+
+    def update(self, now_us: int, health: Health, has_work: bool) -> Mode:
+        mode = self._next(health, has_work)
+        if mode is not self.mode:
+            self.mode = mode
+            self.transitions.append((now_us, mode))
+        return mode
+
+    def _next(self, h: Health, has_work: bool) -> Mode:
+        if self.mode is Mode.FAULT:
+            return Mode.FAULT
+        for kind, node_id, description in h.drive_faults:
+            self._latch(kind, description, ("nodeId", str(node_id)))
+        if self.mode is not Mode.BOOT:
+            if not h.imu_fresh:
+                self._latch("sensorStale", "IMU frames stopped arriving", ("sensor", "imu"))
+            if not h.estop_fresh:
+                self._latch("sensorStale", "e-stop monitor frames stopped arriving", ("sensor", "estop"))
+        if self.faults:
+            return Mode.FAULT
+        if h.estop_pressed:
+            self._resume_requested = False
+            return Mode.ESTOP
+        if self.mode is Mode.ESTOP and not self._resume_requested:
+            return Mode.ESTOP
+        self._resume_requested = False
+        if self.mode is Mode.BOOT and not (h.drives_operational and h.imu_fresh and h.estop_fresh):
+            return Mode.BOOT
+        return Mode.AUTO if has_work else Mode.IDLE
+
+    def _latch(self, error_type: str, description: str, reference: tuple[str, str]) -> None:
+        if not any(e.error_description == description for e in self.faults):
+            self.faults.append(Error(error_type, ErrorLevel.FATAL, description,
+                                     error_references=[ErrorReference(*reference)]))
+
+    @property
+    def may_drive(self) -> bool:
+        return self.mode is Mode.AUTO
+
+    def errors(self) -> list[Error]:
+        out = list(self.faults)
+        if self.mode is Mode.ESTOP:
+            out.append(Error("eStopPressed", ErrorLevel.FATAL, "emergency stop pressed; release it and resume",
+                             error_references=[ErrorReference("sensor", "estop")]))
+        return out
+
+    def e_stop_field(self) -> str:
+        return EStop.MANUAL if self.mode is Mode.ESTOP else EStop.NONE

@@ -1,0 +1,361 @@
+"""The AGV computer: every onboard rate group, wired to the vehicle bus and the fleet link.
+
+Inputs: CAN frames on `bus` (drive PDOs, heartbeats, EMCY, SDO answers, IMU/BMS/e-stop frames) and
+VDA 5050 `order` / `instantActions` on `transport`. Outputs: RPDOs, SYNC, NMT, SDO requests on the
+bus; VDA 5050 `state`, `visualization`, `connection` and `factsheet` on the transport. Each rate
+group of `RATE_GROUPS` with owner "onboard" is one method below; `run(group, now_us)` times it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+import numpy as np
+
+from interfaces import rates
+from interfaces.transport import Clock, Transport
+from interfaces.vda5050 import (
+    ActionState,
+    ActionStatus,
+    AgvPosition,
+    BatteryState,
+    Error,
+    ErrorLevel,
+    ErrorReference,
+    InstantActions,
+    Node,
+    OperatingMode,
+    SafetyState,
+    State,
+    Topic,
+    Velocity,
+    Visualization,
+    actions,
+)
+from interfaces.vehicle import VehicleSpec
+from onboard.can_interface import CanInterface
+from onboard.canopen_master import CanopenMaster, MasterConfig
+from onboard.ekf import EkfParams, PlanarEkf
+from onboard.factsheet import build_factsheet
+from onboard.fleet_link import FleetLink
+from onboard.kinematics import MecanumKinematics
+from onboard.motion import TwistProfile
+from onboard.order_executor import OrderExecutor, within_deviation
+from onboard.pid import PidGains, WheelPidBank
+from onboard.route_follower import FollowerParams, RouteFollower, Waypoint
+from onboard.sensor_frames import SensorFrames
+from onboard.supervisor import Health, Mode, Supervisor
+from onboard.timing import GroupTimer
+
+ONBOARD_GROUPS = tuple(g for g in rates.RATE_GROUPS if g.owner == "onboard")
+DRIVING_SPEED_M_S = 0.02  # above this the state reports driving
+# Wheel velocity loop, torque in Nm per rad/s of error. The plant's wheel sees ~0.22 kg m^2 (its own
+# inertia plus a quarter of the chassis through the rollers), so kp = 6 closes the loop near 27 rad/s,
+# well inside the 200 Hz SYNC rate with its one cycle of delay; feed-forward covers viscous friction.
+WHEEL_PID_GAINS = PidGains(kp=6.0, ki=60.0, kd=0.0, feedforward_gain=0.05, output_limit=20.0)
+
+
+@dataclass(frozen=True)
+class OnboardConfig:
+    manufacturer: str
+    serial_number: str
+    map_id: str
+    start_x_m: float
+    start_y_m: float
+    start_yaw_rad: float
+    start_node_id: str
+    wheel_pid: PidGains = field(default_factory=lambda: WHEEL_PID_GAINS)
+    wheel_inertia_ff_kg_m2: float = 0.22  # feed-forward of the planned wheel acceleration
+    ekf: EkfParams = field(default_factory=EkfParams)
+    follower: FollowerParams = field(default_factory=FollowerParams)
+    master: MasterConfig = field(default_factory=MasterConfig)
+
+
+@dataclass
+class NavigationStats:
+    nodes_traversed: int = 0
+    nodes_passed_outside_deviation: int = 0
+    orders_accepted: int = 0
+    orders_rejected: int = 0
+    max_cross_track_m: float = 0.0
+
+
+class OnboardComputer:
+    def __init__(self, spec: VehicleSpec, config: OnboardConfig, bus: can.BusABC, transport: Transport,
+                 clock: Clock) -> None:
+        self.spec = spec
+        self.config = config
+        self.clock = clock
+        self.can = CanInterface(bus)
+        self.master = CanopenMaster(self.can.send, config=config.master)
+        self.sensors = SensorFrames()
+        self.can.route_to(self.master, self.sensors)
+        self.kinematics = MecanumKinematics.from_spec(spec.wheels)
+        self.wheel_pid = WheelPidBank(config.wheel_pid)
+        self.ekf = PlanarEkf(config.ekf, config.start_x_m, config.start_y_m, config.start_yaw_rad)
+        self.profile = TwistProfile(spec.limits, rates.RATES["motion"].period_us / 1e6)
+        self.follower = RouteFollower(spec.limits, config.follower)
+        self.executor = OrderExecutor(config.map_id, config.start_node_id)
+        self.supervisor = Supervisor()
+        self.link = FleetLink(transport, clock, config.manufacturer, config.serial_number)
+        self.timers = {g.name: GroupTimer(g) for g in ONBOARD_GROUPS}
+        self._tasks: dict[str, Callable[[int], None]] = {
+            "wheel_loop": self.wheel_loop, "estimation": self.estimation, "navigation": self.navigation,
+            "motion": self.motion, "fleet_link": self.fleet_link,
+        }
+        self.nav = NavigationStats()
+        self.accepted_routes: list[list[tuple[float, float]]] = []
+        self._wheel_setpoints = np.zeros(4)
+        self._wheel_accel_setpoints = np.zeros(4)
+        self._odometry: tuple[float, float, float] | None = None
+        self._last_imu_count = 0
+        self._last_tpdo_counts = (0, 0, 0, 0)
+        self._online = False
+        self._last_state_us: int | None = None
+        self._last_visualization_us: int | None = None
+        self._published_events = -1
+        self._published_mode: Mode | None = None
+        self._published_errors = 0
+        self._route_key: tuple[tuple[str, int], ...] = ()
+        self._route_nodes: list[Node] = []
+        self._instant_states: dict[str, ActionState] = {}
+        self._link_errors: list[Error] = []
+        self._state_requested = False
+        self._distance_since_node_m = 0.0
+
+    # -- rate groups -----------------------------------------------------------------------------------
+    def run(self, group: str, now_us: int) -> None:
+        self.timers[group].run(self._tasks[group], now_us)
+
+    def wheel_loop(self, now_us: int) -> None:
+        """On SYNC: PDOs in, supervisor, per-wheel PID, torques out, SYNC."""
+        self.can.poll(now_us)
+        self.master.step(now_us)
+        measured = self.master.wheel_speeds_rad_s()
+        counts = tuple(d.tpdo1_count for d in self.master.drives.values())
+        if counts != self._last_tpdo_counts and all(c > 0 for c in counts):
+            self._odometry = self.kinematics.forward(measured)
+            self._last_tpdo_counts = counts  # type: ignore[assignment]
+        self.supervisor.update(now_us, self._health(now_us), self.executor.active)
+        dt_s = rates.RATES["wheel_loop"].period_us / 1e6
+        if self.master.operational and self.supervisor.mode is not Mode.FAULT:
+            feedforward = self.config.wheel_inertia_ff_kg_m2 * self._wheel_accel_setpoints
+            torques = self.wheel_pid.update(self._wheel_setpoints, measured, dt_s, feedforward)
+        else:
+            self.wheel_pid.reset()
+            torques = np.zeros(4)
+        self.master.send_cycle(torques)
+
+    def estimation(self, now_us: int) -> None:
+        """EKF: predict, then fuse the newest wheel odometry and gyro sample."""
+        self.ekf.predict(rates.RATES["estimation"].period_us / 1e6)
+        if self._odometry is not None:
+            self.ekf.update_odometry(*self._odometry)
+            self._odometry = None
+        imu = self.sensors.imu
+        if imu.received != self._last_imu_count:
+            self._last_imu_count = imu.received
+            self.ekf.update_gyro(float(imu.values["yaw_rate"]))
+
+    def navigation(self, now_us: int) -> None:
+        """Order execution and the route follower: the twist the motion layer should reach."""
+        ex = self.executor
+        ex.step(now_us)
+        x, y, yaw = self.ekf.x_m, self.ekf.y_m, self.ekf.yaw_rad
+        vx, vy, _ = self.ekf.velocity_body
+        speed = math.hypot(vx, vy)
+        target = (0.0, 0.0, 0.0)
+        if self.supervisor.may_drive:
+            self._traverse_reached_nodes(x, y, yaw, speed, now_us)
+            if not ex.blocking:
+                route = ex.route_to_next_stop()
+                key = tuple((n.node_id, n.sequence_id) for n in route)
+                if key != self._route_key:
+                    self._route_key = key
+                    self._route_nodes = route
+                    if route:
+                        self.follower.set_path([Waypoint(x, y, None)] + [_waypoint(n) for n in route])
+                    else:
+                        self.follower.clear()
+                if route:
+                    edge = ex.edge_to(route[0])
+                    limit = edge.max_speed if edge is not None else None
+                    target = self.follower.command(x, y, yaw, limit)
+                    self.nav.max_cross_track_m = max(self.nav.max_cross_track_m, abs(self.follower.cross_track_error_m))
+        else:
+            self._route_key = ()
+            self.follower.clear()
+        self.profile.set_target(*target)
+
+    def _traverse_reached_nodes(self, x: float, y: float, yaw: float, speed: float, now_us: int) -> None:
+        """Nodes count as traversed within their deviation range (§6.10.2); the stop node also needs the
+        vehicle at rest. A node the follower has left behind outside its range is traversed too, and
+        counted, so a corner cut wider than the range cannot stall the order."""
+        ex = self.executor
+        while (node := ex.next_node()) is not None:
+            is_stop = bool(self._route_nodes) and node is self._route_nodes[-1]
+            reached = within_deviation(node, x, y, yaw) and (not is_stop or speed < 0.05)
+            passed = False
+            if not reached and not is_stop and node in self._route_nodes:
+                passed = self.follower.segment_index > self._route_nodes.index(node)
+                if passed:
+                    self.nav.nodes_passed_outside_deviation += 1
+            if not (reached or passed):
+                return
+            ex.traverse(node, now_us)
+            self.nav.nodes_traversed += 1
+            self._distance_since_node_m = 0.0
+
+    def motion(self, now_us: int) -> None:
+        """ruckig jerk-limited twist -> saturated inverse kinematics -> wheel speed setpoints."""
+        if self.supervisor.may_drive:
+            twist = self.profile.step()
+        else:
+            self.profile.stop_immediately()
+            twist = (0.0, 0.0, 0.0)
+        vx, vy, wz = self.kinematics.saturate(*twist, self.spec.drive.max_speed_rad_s * 0.9)
+        self._wheel_setpoints = self.kinematics.inverse(vx, vy, wz)
+        self._wheel_accel_setpoints = self.kinematics.inverse(*self.profile.accel)
+        dt_s = rates.RATES["motion"].period_us / 1e6
+        self._distance_since_node_m += math.hypot(vx, vy) * dt_s
+
+    def fleet_link(self, now_us: int) -> None:
+        """VDA 5050 in (orders, instant actions) and out (state on events and at least every second)."""
+        if not self._online:
+            self.link.go_online(build_factsheet(self.spec, self.link.header(Topic.FACTSHEET)))
+            self._online = True
+        inbound = self.link.receive()
+        x, y, yaw = self.ekf.x_m, self.ekf.y_m, self.ekf.yaw_rad
+        for topic, reasons in inbound.rejected:
+            if topic is Topic.ORDER:
+                self.executor.reject_malformed(reasons)
+                self.nav.orders_rejected += 1
+            else:
+                self._link_errors = [Error("validationError", ErrorLevel.WARNING, "; ".join(reasons)[:500],
+                                           error_references=[ErrorReference("topic", str(topic))])]
+        for order in inbound.orders:
+            if self.executor.receive_order(order, x, y, yaw, now_us):
+                self.nav.orders_accepted += 1
+                self.accepted_routes.append([(n.node_position.x, n.node_position.y)
+                                             for n in order.nodes if n.node_position is not None])
+            else:
+                self.nav.orders_rejected += 1
+        for message in inbound.instant_actions:
+            self._instant_actions(message, now_us)
+        self._publish(now_us)
+
+    # -- instant actions ------------------------------------------------------------------------------
+    def _instant_actions(self, message: InstantActions, now_us: int) -> None:
+        for action in message.actions:
+            state = ActionState(action.action_id, ActionStatus.FINISHED, action.action_type)
+            params = {p.key: p.value for p in action.action_parameters}
+            if action.action_type == actions.CANCEL_ORDER:
+                warning = self.executor.cancel(action.action_id, now_us)
+                self.follower.clear()
+                self._route_key = ()
+                if warning is not None:
+                    state.action_status = ActionStatus.FAILED
+                    self._link_errors = [warning]
+            elif action.action_type == actions.INIT_POSITION:
+                try:
+                    px, py, ptheta = float(params["x"]), float(params["y"]), float(params["theta"])
+                    self.ekf.reset(px, py, ptheta)
+                    self.executor.reset_position(str(params.get("lastNodeId", "")))
+                except (KeyError, TypeError, ValueError):
+                    state.action_status = ActionStatus.FAILED
+                    state.result_description = "initPosition needs numeric x, y and theta"
+            elif action.action_type == actions.STATE_REQUEST:
+                self._state_requested = True
+            elif action.action_type == actions.FACTSHEET_REQUEST:
+                self.link.send(build_factsheet(self.spec, self.link.header(Topic.FACTSHEET)))
+            else:
+                state.action_status = ActionStatus.FAILED
+                state.result_description = f"instant action {action.action_type!r} is not supported"
+            self._instant_states[action.action_id] = state
+            self.executor.events += 1
+
+    # -- state ------------------------------------------------------------------------------------
+    def errors(self) -> list[Error]:
+        return [*self.executor.order_errors, *self._link_errors, *self.supervisor.errors()]
+
+    def _publish(self, now_us: int) -> None:
+        errors = self.errors()
+        due = (
+            self._last_state_us is None
+            or now_us - self._last_state_us >= rates.STATE_MAX_INTERVAL_MS * 1000
+            or self.executor.events != self._published_events
+            or self.supervisor.mode is not self._published_mode
+            or len(errors) != self._published_errors
+            or self._state_requested
+        )
+        if due:
+            self.link.send(self.build_state(errors))
+            self._last_state_us = now_us
+            self._published_events = self.executor.events
+            self._published_mode = self.supervisor.mode
+            self._published_errors = len(errors)
+            self._state_requested = False
+        if (self._last_visualization_us is None
+                or now_us - self._last_visualization_us >= rates.VISUALIZATION_PERIOD_MS * 1000):
+            self.link.send(Visualization(*self.link.header(Topic.VISUALIZATION), agv_position=self._position(),
+                                         velocity=self._velocity()))
+            self._last_visualization_us = now_us
+
+    def _position(self) -> AgvPosition:
+        std = self.ekf.position_std_m
+        return AgvPosition(self.ekf.x_m, self.ekf.y_m, self.ekf.yaw_rad, self.config.map_id, True,
+                           localization_score=max(0.0, min(1.0, 1.0 - std / 0.5)), deviation_range=3.0 * std)
+
+    def _velocity(self) -> Velocity:
+        vx, vy, wz = self.ekf.velocity_body
+        return Velocity(vx, vy, wz)
+
+    def build_state(self, errors: list[Error] | None = None) -> State:
+        ex = self.executor
+        vx, vy, _ = self.ekf.velocity_body
+        bms = self.sensors.bms.values
+        battery = BatteryState(float(bms.get("state_of_charge", 0.0)), False,
+                               battery_voltage=float(bms["voltage"]) if "voltage" in bms else None)
+        mode = OperatingMode.SERVICE if self.supervisor.mode is Mode.BOOT else OperatingMode.AUTOMATIC
+        return State(
+            *self.link.header(Topic.STATE),
+            order_id=ex.order_id, order_update_id=ex.order_update_id,
+            last_node_id=ex.last_node_id, last_node_sequence_id=ex.last_node_sequence_id,
+            node_states=ex.node_states(), edge_states=ex.edge_states(),
+            driving=math.hypot(vx, vy) > DRIVING_SPEED_M_S,
+            action_states=[*ex.action_states.values(), *self._instant_states.values()],
+            battery_state=battery, operating_mode=mode,
+            errors=self.errors() if errors is None else errors,
+            safety_state=SafetyState(self.supervisor.e_stop_field(), False),
+            agv_position=self._position(), velocity=self._velocity(), loads=[], paused=False,
+            distance_since_last_node=round(self._distance_since_node_m, 3),
+        )
+
+    # -- health -----------------------------------------------------------------------------------
+    def _health(self, now_us: int) -> Health:
+        estop = self.sensors.estop
+        return Health(
+            drives_operational=self.master.operational,
+            drive_faults=tuple((f.kind, f.node_id, f.description) for f in self.master.stats.faults),
+            imu_fresh=self.sensors.imu.fresh(now_us),
+            estop_fresh=estop.fresh(now_us),
+            estop_pressed=bool(estop.values.get("pressed", 0)),
+        )
+
+    def timing_summary(self) -> dict[str, Any]:
+        return {name: t.summary() for name, t in self.timers.items()}
+
+    def close(self) -> None:
+        if self._online:
+            self.link.go_offline()
+            self._online = False
+
+
+def _waypoint(node: Node) -> Waypoint:
+    p = node.node_position
+    assert p is not None  # the executor refuses orders whose nodes have no position
+    return Waypoint(p.x, p.y, p.theta)

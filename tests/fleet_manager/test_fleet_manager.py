@@ -1,0 +1,338 @@
+"""FleetManager against scripted VDA 5050 vehicle peers over real Zenoh sessions on loopback."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+import zenoh
+from test_fleet_fixtures import ManualClock, VehiclePeer, grid_layout, run_until
+
+from fleet_manager.manager import FleetConfig, FleetManager
+from fleet_manager.task_store import TaskRecord, TaskState, TaskStore
+from fleet_manager.vehicle_tracker import VehicleView
+from interfaces.vda5050 import Error, ErrorReference, Order, Topic, check_order, decode, validate
+from interfaces.zenoh_transport import ZenohTransport, free_loopback_endpoint, open_session
+
+
+class Bench:
+    """Peers listen on their own loopback endpoints; each manager session connects to all of them,
+    so a restarted manager reaches the vehicles at once."""
+
+    def __init__(self, tmp_path: Path) -> None:
+        self.layout = grid_layout(tmp_path)
+        self.db_path = tmp_path / "tasks.sqlite"
+        self.clock = ManualClock()
+        self.peers: list[VehiclePeer] = []
+        self._endpoints: list[str] = []
+        self._managers: list[tuple[FleetManager, zenoh.Session]] = []
+
+    def add_peer(self, serial: str, node: str) -> VehiclePeer:
+        endpoint = free_loopback_endpoint()
+        peer = VehiclePeer(serial, node, listen=[endpoint])
+        self.peers.append(peer)
+        self._endpoints.append(endpoint)
+        peer.come_online()
+        return peer
+
+    def start_manager(self, config: FleetConfig | None = None) -> FleetManager:
+        session = open_session(connect=self._endpoints)
+        store = TaskStore(self.db_path)
+        manager = FleetManager(
+            self.layout, store, ZenohTransport(session), self.clock, config or FleetConfig()
+        )
+        self._managers.append((manager, session))
+        return manager
+
+    def stop_manager(self, manager: FleetManager) -> None:
+        for i, (m, session) in enumerate(self._managers):
+            if m is manager:
+                m.close()
+                session.close()  # type: ignore[no-untyped-call]
+                del self._managers[i]
+                return
+
+    def run_until(
+        self,
+        manager: FleetManager,
+        done: Callable[[], bool],
+        *,
+        timeout_s: float = 3.0,
+        each_step: Callable[[], None] | None = None,
+    ) -> int:
+        return run_until(manager, self.clock, self.peers, done, timeout_s=timeout_s, each_step=each_step)
+
+    def close(self) -> None:
+        for manager, session in self._managers:
+            manager.close()
+            session.close()  # type: ignore[no-untyped-call]
+        for peer in self.peers:
+            peer.close()
+
+
+@pytest.fixture
+def bench(tmp_path: Path) -> Iterator[Bench]:
+    b = Bench(tmp_path)
+    try:
+        yield b
+    finally:
+        b.close()
+
+
+def _task(manager: FleetManager, task_id: str) -> TaskRecord:
+    task = manager.store.get(task_id)
+    assert task is not None
+    return task
+
+
+def _idle(manager: FleetManager, serial: str) -> bool:
+    view = manager.tracker.get(serial)
+    return view is not None and view.is_idle
+
+
+def _view(manager: FleetManager, serial: str) -> VehicleView:
+    view = manager.tracker.get(serial)
+    assert view is not None
+    return view
+
+
+def _checked_order(raw: bytes) -> Order:
+    assert validate(Topic.ORDER, json.loads(raw)) == []
+    order = decode(Topic.ORDER, raw)
+    assert check_order(order) == []
+    return order
+
+
+def test_vehicle_appears_task_dispatched_progress_and_done(bench: Bench) -> None:
+    peer = bench.add_peer("agv1", "A1")
+    manager = bench.start_manager()
+    bench.run_until(manager, lambda: _idle(manager, "agv1"))
+    view = manager.vehicles()[0]
+    assert (view.serial_number, view.connection_state, view.alive, view.last_node_id) == (
+        "agv1",
+        "ONLINE",
+        True,
+        "A1",
+    )
+    assert manager.reservations.nodes_of("agv1") == {"A1"}  # an idle vehicle holds its node
+
+    task = manager.submit_task("B1", "C3")
+    assert (task.task_id, task.state) == ("T0001", TaskState.PENDING)
+    bench.run_until(manager, lambda: len(peer.orders_raw) == 1)
+
+    order = _checked_order(peer.orders_raw[0])
+    route = [n.node_id for n in order.nodes]
+    assert (order.order_id, order.manufacturer, order.serial_number) == ("T0001-0", "acme", "agv1")
+    assert route[:2] == ["A1", "B1"] and route[-1] == "C3" and len(route) == 5  # 2 m + 4 m
+    assert [a.action_type for a in order.nodes[1].actions] == ["pick"]
+    assert [a.action_type for a in order.nodes[-1].actions] == ["drop"]
+    assigned = _task(manager, "T0001")
+    assert (assigned.state, assigned.vehicle, assigned.order_id) == (TaskState.ASSIGNED, "agv1", "T0001-0")
+    assert manager.reservations.nodes_of("agv1") == set(route)
+
+    peer.advance()  # at B1, load picked
+    bench.run_until(manager, lambda: manager.reservations.holder_of_node("A1") is None)
+    assert manager.reservations.nodes_of("agv1") == set(route[1:])
+    assert "A1-B1" not in manager.reservations.lanes_of("agv1")
+
+    peer.auto_drive = True
+    bench.run_until(manager, lambda: _task(manager, "T0001").state is TaskState.DONE)
+    done = _task(manager, "T0001")
+    assert done.done_us is not None and done.assigned_us is not None and done.done_us > done.assigned_us
+    assert manager.reservations.nodes_of("agv1") == {"C3"}  # parked where it dropped
+    assert manager.reservations.lanes_of("agv1") == frozenset()
+    assert manager.stats["orders_sent"] == 1 and manager.stats["tasks_done"] == 1
+    for _ in range(5):  # nothing is sent again
+        bench.run_until(manager, lambda: True)
+    assert len(peer.orders_raw) == 1
+
+
+def test_malformed_messages_are_counted_and_ignored(bench: Bench) -> None:
+    peer = bench.add_peer("agv1", "A1")
+    manager = bench.start_manager()
+    bench.run_until(manager, lambda: _idle(manager, "agv1"))
+    peer.publish_raw_state(b"{not json")
+    peer.publish_raw_state(json.dumps({"headerId": 1}).encode())  # schema-invalid
+    other = peer.state()
+    other.serial_number = "agv9"  # the header names another vehicle than the key
+    peer.publish_raw_state(json.dumps(other.to_dict()).encode())
+    bench.run_until(manager, lambda: manager.stats["malformed_messages"] >= 3)
+    assert manager.stats["malformed_messages"] == 3
+    assert [v.serial_number for v in manager.vehicles()] == ["agv1"]
+    # the manager carries on as before
+    manager.submit_task("A2", "A3")
+    bench.run_until(manager, lambda: len(peer.orders_raw) == 1)
+
+
+def test_liveliness_lost_breaks_connection_and_requeues(bench: Bench) -> None:
+    peer = bench.add_peer("agv1", "A1")
+    manager = bench.start_manager()
+    bench.run_until(manager, lambda: _idle(manager, "agv1"))
+    manager.submit_task("B1", "C3")
+    bench.run_until(manager, lambda: len(peer.orders_raw) == 1 and peer.order is not None)
+    bench.run_until(manager, lambda: _view(manager, "agv1").order_id == "T0001-0")
+
+    t0 = time.monotonic()
+    peer.drop_token()
+    bench.run_until(
+        manager, lambda: _view(manager, "agv1").connection_state == "CONNECTIONBROKEN", timeout_s=2.0
+    )
+    assert time.monotonic() - t0 < 2.0
+    task = _task(manager, "T0001")
+    assert (task.state, task.attempts, task.vehicle) == (TaskState.PENDING, 1, None)
+    assert task.last_error is not None and "CONNECTIONBROKEN" in task.last_error
+    assert manager.reservations.nodes_of("agv1") == {"A1"}  # keeps only where it was last seen
+    assert manager.stats["requeued"] == 1
+    # the vehicle still works on the order: it is told to cancel it
+    bench.run_until(manager, lambda: len(peer.instant_actions) == 1)
+    assert peer.instant_actions[0].actions[0].action_type == "cancelOrder"
+    for _ in range(5):  # a vehicle without its token gets no new order
+        bench.run_until(manager, lambda: True)
+    assert len(peer.orders_raw) == 1
+
+
+def test_two_vehicles_never_share_nodes_or_lanes(bench: Bench) -> None:
+    agv1 = bench.add_peer("agv1", "A2")
+    agv2 = bench.add_peer("agv2", "B1")
+    manager = bench.start_manager()
+    bench.run_until(manager, lambda: _idle(manager, "agv1") and _idle(manager, "agv2"))
+    manager.submit_task("A2", "C2")  # agv1 across the middle row
+    manager.submit_task("B1", "B3")  # agv2 must cross that row
+
+    held_by_agv1_at_dispatch: list[frozenset[str]] = []
+
+    def check() -> None:
+        table = manager.reservations
+        assert not table.nodes_of("agv1") & table.nodes_of("agv2")
+        assert not table.lanes_of("agv1") & table.lanes_of("agv2")
+        if not held_by_agv1_at_dispatch and _task(manager, "T0002").state is TaskState.ASSIGNED:
+            held_by_agv1_at_dispatch.append(table.nodes_of("agv1"))
+
+    bench.run_until(manager, lambda: len(agv1.orders_raw) == 1, each_step=check)
+    for _ in range(3):  # the middle row is taken: task 2 waits
+        bench.run_until(manager, lambda: True, each_step=check)
+    assert _task(manager, "T0002").state is TaskState.PENDING
+    agv1.auto_drive = agv2.auto_drive = True
+    bench.run_until(
+        manager,
+        lambda: all(t.state is TaskState.DONE for t in manager.tasks()),
+        each_step=check,
+    )
+    route2 = [n.node_id for n in _checked_order(agv2.orders_raw[0]).nodes]
+    assert route2[0] == "B1" and route2[-1] == "B3"
+    assert not set(route2) & held_by_agv1_at_dispatch[0]
+    assert manager.stats["tasks_done"] == 2
+
+
+def test_restarted_manager_finishes_assigned_task_without_resending(bench: Bench) -> None:
+    peer = bench.add_peer("agv1", "A1")
+    first = bench.start_manager()
+    bench.run_until(first, lambda: _idle(first, "agv1"))
+    first.submit_task("B1", "C3")
+    bench.run_until(first, lambda: len(peer.orders_raw) == 1)
+    route = [n.node_id for n in decode(Topic.ORDER, peer.orders_raw[0]).nodes]
+    peer.advance()  # at B1
+    bench.run_until(first, lambda: first.reservations.holder_of_node("A1") is None)
+    bench.stop_manager(first)  # as if killed: the task is ASSIGNED in the file
+
+    second = bench.start_manager()
+    assert second.stats["tasks_recovered"] == 1
+    assert _task(second, "T0001").state is TaskState.ASSIGNED
+    bench.run_until(second, lambda: second.reservations.nodes_of("agv1") == set(route[1:]))
+    assert second.reservations.lanes_of("agv1") == set(second.graph.lanes_of(route[1:]))
+
+    peer.auto_drive = True
+    bench.run_until(second, lambda: _task(second, "T0001").state is TaskState.DONE)
+    assert len(peer.orders_raw) == 1  # never sent twice
+    assert second.stats["orders_sent"] == 0 and second.stats["tasks_done"] == 1
+    assert second.reservations.nodes_of("agv1") == {"C3"}
+
+
+def test_order_lost_in_a_crash_is_requeued_after_the_ack_timeout(bench: Bench) -> None:
+    # The daemon stored the assignment and died before publishing: the vehicle never saw the order.
+    store = TaskStore(bench.db_path)
+    store.add("A2", "A3", 0)
+    store.assign("T0001", "agv1", "T0001-0", 0)
+    store.close()
+    peer = bench.add_peer("agv1", "A1")
+    manager = bench.start_manager(FleetConfig(order_ack_timeout_s=1.0))
+    bench.run_until(manager, lambda: len(peer.orders_raw) == 1)
+    assert decode(Topic.ORDER, peer.orders_raw[0]).order_id == "T0001-1"
+    task = _task(manager, "T0001")
+    assert (task.state, task.attempts, task.order_id) == (TaskState.ASSIGNED, 1, "T0001-1")
+    assert task.last_error is not None and "not acknowledged" in task.last_error
+
+
+def test_rejected_orders_fail_the_task_after_three_attempts(bench: Bench) -> None:
+    peer = bench.add_peer("agv1", "A1")
+    peer.auto_accept = False
+    manager = bench.start_manager()
+    bench.run_until(manager, lambda: _idle(manager, "agv1"))
+    manager.submit_task("A2", "A3")
+
+    def reject_latest() -> None:
+        if peer.orders_raw:
+            order_id = decode(Topic.ORDER, peer.orders_raw[-1]).order_id
+            peer.errors = [
+                Error("validationError", "WARNING", "refused", None, [ErrorReference("orderId", order_id)])
+            ]
+
+    bench.run_until(
+        manager, lambda: _task(manager, "T0001").state is TaskState.FAILED, each_step=reject_latest
+    )
+    assert [decode(Topic.ORDER, raw).order_id for raw in peer.orders_raw] == ["T0001-0", "T0001-1", "T0001-2"]
+    task = _task(manager, "T0001")
+    assert task.attempts == 3
+    assert task.last_error is not None and "validationError" in task.last_error
+    assert manager.stats["requeued"] == 2 and manager.stats["tasks_failed"] == 1
+    assert manager.reservations.nodes_of("agv1") == {"A1"}
+
+
+def test_manufacturer_filter_and_unknown_nodes(bench: Bench) -> None:
+    bench.add_peer("agv1", "A1")
+    manager = bench.start_manager(FleetConfig(manufacturer_filter="other"))
+    bench.run_until(manager, lambda: manager.stats["ignored_messages"] > 0)
+    assert manager.vehicles() == []
+    with pytest.raises(ValueError, match="'Z9'"):
+        manager.submit_task("A1", "Z9")
+    with pytest.raises(ValueError, match="unknown dispatcher"):
+        FleetManager(
+            bench.layout, manager.store, manager.transport, bench.clock, FleetConfig(dispatcher="random")
+        )
+
+
+def test_cancel_is_repeated_until_a_reconnected_vehicle_drops_the_order(bench: Bench) -> None:
+    peer = bench.add_peer("agv1", "A1")
+    manager = bench.start_manager(FleetConfig(state_timeout_s=1.0))
+    bench.run_until(manager, lambda: _idle(manager, "agv1"))
+    manager.submit_task("B1", "C3")
+    bench.run_until(manager, lambda: _view(manager, "agv1").order_id == "T0001-0")
+    peer.obey_cancel = False  # the link is down: the cancel gets lost
+    peer.drop_token()
+    bench.run_until(manager, lambda: _task(manager, "T0001").state is TaskState.PENDING)
+    bench.run_until(manager, lambda: len(peer.instant_actions) == 1)
+    for _ in range(15):  # no repeats while the vehicle is unreachable
+        bench.run_until(manager, lambda: True)
+    assert len(peer.instant_actions) == 1
+
+    peer.come_online()
+    peer.obey_cancel = True
+    bench.run_until(manager, lambda: len(peer.instant_actions) == 2)
+    # the vehicle dropped the old order: it is idle again and gets the task's next attempt
+    bench.run_until(manager, lambda: len(peer.orders_raw) == 2)
+    assert decode(Topic.ORDER, peer.orders_raw[1]).order_id == "T0001-1"
+    assert manager.stats["cancels_sent"] == 2
+
+
+def test_pending_task_on_a_node_missing_from_the_layout_fails(bench: Bench) -> None:
+    store = TaskStore(bench.db_path)
+    store.add("A1", "Z9", 0)  # written under another layout
+    store.close()
+    manager = bench.start_manager()
+    manager.step()
+    task = _task(manager, "T0001")
+    assert task.state is TaskState.FAILED
+    assert task.last_error is not None and "Z9" in task.last_error

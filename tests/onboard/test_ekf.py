@@ -1,0 +1,188 @@
+"""Planar EKF: straight, arc and lateral drives, gyro bias learning, the gate, yaw wrapping."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+
+from onboard.ekf import EkfParams, PlanarEkf, gate_threshold
+
+DT_S = 0.01  # the 100 Hz estimation group
+PARAMS = EkfParams()
+
+Twist = tuple[float, float, float]
+
+
+def arc_pose(vx: float, vy: float, w: float, t_s: float, yaw0: float = 0.0) -> tuple[float, float, float]:
+    """Exact pose after a constant body twist from the origin."""
+    yaw = yaw0 + w * t_s
+    if abs(w) < 1e-12:
+        c, s = math.cos(yaw0), math.sin(yaw0)
+        return (vx * c - vy * s) * t_s, (vx * s + vy * c) * t_s, yaw
+    ds, dc = math.sin(yaw) - math.sin(yaw0), math.cos(yaw) - math.cos(yaw0)
+    return (vx * ds + vy * dc) / w, (-vx * dc + vy * ds) / w, yaw
+
+
+def run(ekf: PlanarEkf, twist_at: Callable[[float], Twist], duration_s: float, gyro: bool = True) -> None:
+    """Predict, then fuse noiseless odometry (and gyro) of the true twist at each step's end."""
+    for k in range(1, round(duration_s / DT_S) + 1):
+        ekf.predict(DT_S)
+        vx, vy, w = twist_at(k * DT_S)
+        assert ekf.update_odometry(vx, vy, w)
+        if gyro:
+            assert ekf.update_gyro(w)
+
+
+def test_straight_drive() -> None:
+    ekf = PlanarEkf(PARAMS, vx_m_s=1.0)  # already cruising at 1 m/s
+    run(ekf, lambda _t: (1.0, 0.0, 0.0), 10.0)
+    assert math.hypot(ekf.x_m - 10.0, ekf.y_m) < 0.01
+    assert ekf.rejected_odometry == 0
+
+
+def test_straight_drive_from_rest_with_the_mx1_acceleration() -> None:
+    ekf = PlanarEkf(PARAMS)
+    run(ekf, lambda t: (min(0.5 * t, 1.0), 0.0, 0.0), 10.0)
+    # 1 m/s reached after 2 s at 0.5 m/s²: 1 m of ramp, then 8 m at 1 m/s.
+    assert math.hypot(ekf.x_m - 9.0, ekf.y_m) < 0.01
+    assert ekf.rejected_odometry == 0
+
+
+def test_an_impossible_velocity_step_is_gated_then_accepted() -> None:
+    """0 -> 1 m/s within 10 ms is 14 sigma: rejected until the predicted variance has grown."""
+    ekf = PlanarEkf(PARAMS)
+    accepted = []
+    for _ in range(100):
+        ekf.predict(DT_S)
+        accepted.append(ekf.update_odometry(1.0, 0.0, 0.0))
+    assert 0 < ekf.rejected_odometry < 20
+    assert all(accepted[ekf.rejected_odometry:])
+    assert ekf.velocity_body[0] == pytest.approx(1.0, abs=1e-3)
+
+
+def test_constant_turn_follows_the_arc() -> None:
+    ekf = PlanarEkf(PARAMS, vx_m_s=0.5, yaw_rate_rad_s=0.2)
+    run(ekf, lambda _t: (0.5, 0.0, 0.2), 10.0)
+    x, y, yaw = arc_pose(0.5, 0.0, 0.2, 10.0)
+    assert math.hypot(ekf.x_m - x, ekf.y_m - y) < 0.02
+    assert abs(ekf.yaw_rad - yaw) < 0.01
+
+
+def test_lateral_drive_is_tracked() -> None:
+    ekf = PlanarEkf(PARAMS)
+    run(ekf, lambda t: (0.0, min(0.5 * t, 0.5), 0.0), 10.0)
+    # 0.25 m during the 1 s ramp, then 9 s at 0.5 m/s straight to the left.
+    assert math.hypot(ekf.x_m, ekf.y_m - 4.75) < 0.01
+    vx, vy, _ = ekf.velocity_body
+    assert vx == pytest.approx(0.0, abs=1e-6)
+    assert vy == pytest.approx(0.5, abs=1e-3)
+
+
+def test_lateral_drive_while_turning() -> None:
+    ekf = PlanarEkf(PARAMS, vy_m_s=0.3, yaw_rate_rad_s=-0.4)
+    run(ekf, lambda _t: (0.0, 0.3, -0.4), 10.0)
+    x, y, yaw = arc_pose(0.0, 0.3, -0.4, 10.0)
+    assert math.hypot(ekf.x_m - x, ekf.y_m - y) < 0.02
+    assert abs(ekf.yaw_rad - math.remainder(yaw, math.tau)) < 0.01
+
+
+def test_gyro_bias_is_learned() -> None:
+    rng = np.random.default_rng(2024)
+    bias_rad_s = 0.02
+    ekf = PlanarEkf(PARAMS)
+    for k in range(1, round(60.0 / DT_S) + 1):
+        t = k * DT_S
+        vx, w = 0.5 * min(t, 1.0), 0.3 * math.sin(0.2 * t)
+        ekf.predict(DT_S)
+        ekf.update_odometry(
+            vx + rng.normal(0.0, PARAMS.odometry_velocity_std_m_s),
+            rng.normal(0.0, PARAMS.odometry_velocity_std_m_s),
+            w + rng.normal(0.0, PARAMS.odometry_yaw_rate_std_rad_s),
+        )
+        ekf.update_gyro(w + bias_rad_s + rng.normal(0.0, PARAMS.gyro_std_rad_s))
+    assert abs(ekf.gyro_bias_rad_s - bias_rad_s) < 0.003
+    # The yaw rate estimate follows the precise (bias-corrected) gyro, not the noisy odometry.
+    assert abs(ekf.velocity_body[2] - 0.3 * math.sin(0.2 * 60.0)) < 0.01
+    assert ekf.rejected_odometry == 0 and ekf.rejected_gyro == 0
+
+
+def test_outlier_odometry_is_rejected_and_counted() -> None:
+    ekf = PlanarEkf(PARAMS, vx_m_s=1.0)
+    run(ekf, lambda _t: (1.0, 0.0, 0.0), 2.0)
+    ekf.predict(DT_S)
+    assert not ekf.update_odometry(6.0, 0.0, 0.0)  # a wheel slipped: vx jumps by 5 m/s once
+    assert ekf.rejected_odometry == 1
+    assert ekf.update_gyro(0.0)
+    run(ekf, lambda _t: (1.0, 0.0, 0.0), 1.0)
+    assert ekf.rejected_odometry == 1
+    assert ekf.velocity_body[0] == pytest.approx(1.0, abs=1e-3)
+    assert ekf.x_m == pytest.approx(3.01, abs=0.005)
+
+
+def test_outlier_gyro_is_rejected_and_counted() -> None:
+    ekf = PlanarEkf(PARAMS)
+    run(ekf, lambda _t: (0.0, 0.0, 0.0), 1.0)
+    ekf.predict(DT_S)
+    assert not ekf.update_gyro(3.0)
+    assert ekf.rejected_gyro == 1
+
+
+def test_yaw_stays_wrapped_through_pi() -> None:
+    yaw0 = 3.0
+    ekf = PlanarEkf(PARAMS, yaw_rad=yaw0, vx_m_s=0.2, yaw_rate_rad_s=1.0)
+    for k in range(1, 1001):  # ten seconds at 1 rad/s: crosses ±pi twice
+        ekf.predict(DT_S)
+        ekf.update_odometry(0.2, 0.0, 1.0)
+        ekf.update_gyro(1.0)
+        assert -math.pi < ekf.state[2] <= math.pi  # wrapped in the state itself, not only on output
+        expected = math.remainder(yaw0 + k * DT_S, math.tau)
+        assert abs(math.remainder(ekf.yaw_rad - expected, math.tau)) < 0.01
+    x, y, _ = arc_pose(0.2, 0.0, 1.0, 10.0, yaw0)
+    assert math.hypot(ekf.x_m - x, ekf.y_m - y) < 0.02
+    assert ekf.rejected_odometry == 0 and ekf.rejected_gyro == 0
+
+
+def test_dead_reckoning_uncertainty_grows_and_covariance_is_a_copy() -> None:
+    ekf = PlanarEkf(PARAMS)
+    start_std = ekf.position_std_m
+    assert start_std == pytest.approx(PARAMS.initial_position_std_m)
+    for _ in range(100):
+        ekf.predict(DT_S)
+    assert ekf.position_std_m > 5 * start_std
+    cov = ekf.covariance
+    np.testing.assert_allclose(cov, cov.T, atol=1e-15)
+    cov[0, 0] = 1e6
+    assert ekf.covariance[0, 0] < 1.0
+
+
+def test_reset_restores_pose_and_keeps_the_gyro_bias() -> None:
+    ekf = PlanarEkf(PARAMS)
+    for _ in range(3000):
+        ekf.predict(DT_S)
+        ekf.update_odometry(0.0, 0.0, 0.0)
+        ekf.update_gyro(0.01)
+    bias = ekf.gyro_bias_rad_s
+    assert bias == pytest.approx(0.01, abs=0.002)
+    ekf.reset(2.0, -1.0, 4.0)
+    assert (ekf.x_m, ekf.y_m) == (2.0, -1.0)
+    assert ekf.yaw_rad == pytest.approx(4.0 - math.tau)
+    assert ekf.velocity_body == (0.0, 0.0, 0.0)
+    assert ekf.gyro_bias_rad_s == bias
+    assert ekf.position_std_m == pytest.approx(PARAMS.initial_position_std_m)
+
+
+def test_gate_threshold() -> None:
+    assert gate_threshold(5.0, 1) == 25.0
+    assert gate_threshold(3.0, 1) == 9.0
+    # Same tail probability in 3-D: above 25 (a 3-D distance is larger by chance), below 3 * 25.
+    assert 25.0 < gate_threshold(5.0, 3) < 75.0
+
+
+def test_bad_inputs() -> None:
+    with pytest.raises(ValueError):
+        PlanarEkf(PARAMS).predict(0.0)
+    with pytest.raises(ValueError):
+        EkfParams(gate_sigma=0.0)

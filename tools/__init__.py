@@ -1,0 +1,1 @@
+"""The `agv` command line, and latency and timing profiling tools."""
