@@ -55,6 +55,7 @@ def build_order(
     max_speed_m_s: float,
     allowed_deviation_xy_m: float = 0.05,
     allowed_deviation_theta_rad: float = 0.1,
+    pass_through_deviation_xy_m: float = 0.3,
     pick_duration_s: float = 2.0,
     drop_duration_s: float = 2.0,
     station_type: str = "floor",
@@ -62,7 +63,10 @@ def build_order(
 ) -> Order:
     """The whole route released at once: pick on the first visit of `pick_node`, drop at the end.
 
-    The path starts at the node the vehicle stands on; it must end at `drop_node`.
+    The path starts at the node the vehicle stands on; it must end at `drop_node`. Nodes where the
+    vehicle stops (actions, the end) carry the node's heading and the tight deviation range; nodes it
+    drives through carry no heading (§6.6: the vehicle may plan its orientation itself) and a wider
+    range, since a vehicle rounding a corner at speed passes beside the node, not over it.
     """
     if not path:
         raise ValueError(f"order {order_id}: empty path")
@@ -87,6 +91,7 @@ def build_order(
             node_actions.append(
                 _load_action(actions.DROP, drop_action_id(order_id), drop_duration_s, station_type, load_type)
             )
+        stop = bool(node_actions) or i == len(path) - 1
         nodes.append(
             Node(
                 node_id=node_id,
@@ -97,9 +102,9 @@ def build_order(
                     x=graph_node.x_m,
                     y=graph_node.y_m,
                     map_id=layout.map_id,
-                    theta=graph_node.theta_rad,
-                    allowed_deviation_xy=allowed_deviation_xy_m,
-                    allowed_deviation_theta=allowed_deviation_theta_rad,
+                    theta=graph_node.theta_rad if stop else None,
+                    allowed_deviation_xy=allowed_deviation_xy_m if stop else pass_through_deviation_xy_m,
+                    allowed_deviation_theta=allowed_deviation_theta_rad if stop else None,
                 ),
                 node_description=graph_node.description,
             )

@@ -54,10 +54,16 @@ def test_sequence_ids_edges_and_positions(layout: Layout) -> None:
         ("B2-C2", "B2", "C2"),
     ]
     assert all(e.length == pytest.approx(2.0) and e.max_speed == 0.8 for e in order.edges)
+    # B2 is driven through: no heading to hold and the wide deviation range
     b2 = order.nodes[2].node_position
     assert b2 is not None
-    assert (b2.x, b2.y, b2.theta, b2.map_id) == (3.0, 3.0, 0.0, "test_grid_map")
-    assert (b2.allowed_deviation_xy, b2.allowed_deviation_theta) == (0.05, 0.1)
+    assert (b2.x, b2.y, b2.theta, b2.map_id) == (3.0, 3.0, None, "test_grid_map")
+    assert (b2.allowed_deviation_xy, b2.allowed_deviation_theta) == (0.3, None)
+    # the pick node (A2) and the drop node (C2) are stops: heading and the tight range
+    for stop in (order.nodes[1], order.nodes[3]):
+        p = stop.node_position
+        assert p is not None
+        assert (p.theta, p.allowed_deviation_xy, p.allowed_deviation_theta) == (0.0, 0.05, 0.1)
 
 
 def test_pick_on_first_visit_and_drop_at_the_end(layout: Layout) -> None:
