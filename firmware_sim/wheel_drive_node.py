@@ -27,6 +27,7 @@ _EMCY = struct.Struct("<HB5s")
 SYNC_TIMEOUT_US = 50_000  # ten missed SYNCs at 200 Hz
 QUICK_STOP_DONE_RAD_S = 0.1  # below this the ramp hands over to the holding brake
 _COMMUNICATION_INDICES = range(0x1000, 0x2000)
+_MOVING = (DriveState.OPERATION_ENABLED, DriveState.QUICK_STOP_ACTIVE)
 _APPLICATION_INDICES = range(0x2000, 0x10000)
 
 
@@ -53,6 +54,8 @@ class WheelDriveNode:
         self._last_sync_us: int | None = None
         self._last_sample: tuple[int, int] | None = None  # (time_us, position counts)
         self._last_tpdo2: bytes | None = None
+        self._status_key: tuple[DriveState, bool, int] | None = None
+        self._status_frame = b""
         self._next_tpdo2_us = 0
         self.crashed = False
         self.fault_code = EmcyCode.NO_ERROR
@@ -127,18 +130,18 @@ class WheelDriveNode:
     def tick(self, now_us: int) -> None:
         if self.crashed:
             return
-        self.nmt.tick(now_us)
-        if self.nmt.state is None:
+        nmt = self.nmt
+        nmt.tick(now_us)
+        if nmt.state is None:
             return
-        self.sm.initialised()
-        if (
-            self.sm.state in (DriveState.OPERATION_ENABLED, DriveState.QUICK_STOP_ACTIVE)
-            and self._last_sync_us is not None
-            and now_us - self._last_sync_us > SYNC_TIMEOUT_US
-        ):
-            self._enter_fault(EmcyCode.CONTROL)
-        if self.sm.state is DriveState.OPERATION_ENABLED and self.nmt.state is not NmtState.OPERATIONAL:
-            self._enter_fault(EmcyCode.CONTROL)
+        sm = self.sm
+        if sm.state is DriveState.NOT_READY_TO_SWITCH_ON:
+            sm.initialised()
+        if sm.state in _MOVING:
+            if self._last_sync_us is not None and now_us - self._last_sync_us > SYNC_TIMEOUT_US:
+                self._enter_fault(EmcyCode.CONTROL)  # the master went silent
+            elif sm.state is DriveState.OPERATION_ENABLED and nmt.state is not NmtState.OPERATIONAL:
+                self._enter_fault(EmcyCode.CONTROL)  # NMT left operational under load
         self._drive_power_stage()
         self._publish_status(now_us)
 
@@ -165,15 +168,17 @@ class WheelDriveNode:
         self.store.set_local(0x6077, 0, round(port.motor_torque_nm * 1000.0 / rated))
 
     def _publish_status(self, now_us: int) -> None:
-        limited = abs(self.port.speed_rad_s) > self.spec.max_speed_rad_s
-        statusword = encode_statusword(self.sm.state, internal_limit=limited)
-        mode = self.store[(0x6060, 0)]
-        self.store.set_local(0x6041, 0, statusword)
-        self.store.set_local(0x6061, 0, mode)
+        key = (self.sm.state, abs(self.port.speed_rad_s) > self.spec.max_speed_rad_s, self.store[(0x6060, 0)])
+        if key != self._status_key:  # the statusword only changes with its inputs
+            self._status_key = key
+            statusword = encode_statusword(key[0], internal_limit=key[1])
+            self.store.set_local(0x6041, 0, statusword)
+            self.store.set_local(0x6061, 0, key[2])
+            self._status_frame = self._tpdo2.pack(statusword, key[2])
         if self.nmt.state is not NmtState.OPERATIONAL:
             self._last_tpdo2 = None
             return
-        data = self._tpdo2.pack(statusword, mode)
+        data = self._status_frame
         if data != self._last_tpdo2 or now_us >= self._next_tpdo2_us:
             self._send(layout.COB_TPDO2_BASE + self.node_id, data)
             self._last_tpdo2 = data
@@ -213,6 +218,7 @@ class WheelDriveNode:
         self._last_sync_us = None
         self._last_sample = None
         self._last_tpdo2 = None
+        self._status_key = None
 
 
 def _wrap_i32(value: int) -> int:
