@@ -57,8 +57,11 @@ class MecanumContactModel:
         if cached is None:
             wheel_term = [0.0 if lk else self.rho_m**2 / self.wheel_inertia_kg_m2 for lk in locked]
             a = self._chassis_term + np.diag(wheel_term)
+            # With every wheel locked A = G M^-1 G^T has rank 3 (four contacts, three chassis degrees
+            # of freedom): its inverse does not exist, the pseudo-inverse gives the least-norm impulses.
+            a_inv = np.linalg.pinv(a) if all(locked) else np.linalg.inv(a)
             cached = (tuple(tuple(float(v) for v in row) for row in a),
-                      tuple(tuple(float(v) for v in row) for row in np.linalg.inv(a)))
+                      tuple(tuple(float(v) for v in row) for row in a_inv))
             self._systems[locked] = cached
         return cached
 

@@ -59,6 +59,7 @@ class AgvBody:
         # ground truth, updated every physics step
         self.x_m, self.y_m, self.yaw_rad = x_m, y_m, yaw_rad
         self.velocity_world: tuple[float, float] = (0.0, 0.0)
+        self.velocity_before_step_world: tuple[float, float] = (0.0, 0.0)  # the approach velocity of a contact
         self.twist_body: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._accel_body = (0.0, 0.0)
         self.distance_m = 0.0
@@ -125,7 +126,7 @@ class AgvBody:
 
     def after_step(self, dt_s: float) -> None:
         x0, y0 = self.x_m, self.y_m
-        v0x, v0y = self.velocity_world
+        v0x, v0y = self.velocity_before_step_world = self.velocity_world
         self._read_state()
         self.distance_m += math.hypot(self.x_m - x0, self.y_m - y0)
         ax, ay = (self.velocity_world[0] - v0x) / dt_s, (self.velocity_world[1] - v0y) / dt_s
@@ -207,8 +208,10 @@ class Plant:
                 if other in agv.in_contact_with:
                     continue
                 other_agv = self.agvs.get(self.names.get(other, ""))
-                v_other = other_agv.velocity_world if other_agv is not None else (0.0, 0.0)
-                rel = math.hypot(agv.velocity_world[0] - v_other[0], agv.velocity_world[1] - v_other[1])
+                # The impact speed: velocities before the step whose contact solver stopped the bodies.
+                v_self = agv.velocity_before_step_world
+                v_other = other_agv.velocity_before_step_world if other_agv is not None else (0.0, 0.0)
+                rel = math.hypot(v_self[0] - v_other[0], v_self[1] - v_other[1])
                 # A contact between two AGVs is one event, recorded by the first of the pair.
                 if other_agv is None or agv.name < other_agv.name:
                     self.collisions.append(CollisionEvent(self.time_s, agv.name, self.names.get(other, "?"), rel))

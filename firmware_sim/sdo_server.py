@@ -46,7 +46,10 @@ class SdoServer:
             elif ccs == SDO_CCS_DOWNLOAD_INITIATE:
                 if not command & SDO_EXPEDITED:
                     raise SdoAbortError(SdoAbortCode.COMMAND_SPECIFIER_INVALID)
-                size = 4 - ((command >> 2) & 0x3) if command & SDO_SIZE_INDICATED else 4
+                if command & SDO_SIZE_INDICATED:
+                    size = 4 - ((command >> 2) & 0x3)
+                else:  # e = 1, s = 0: the data set size is not indicated, the object's own size applies
+                    size = self._store.entry(index, subindex).size
                 self._store.write_from_sdo(index, subindex, data[4 : 4 + size])
                 self._send(_HEADER.pack(SDO_SCS_DOWNLOAD_RESPONSE << 5, index, subindex) + bytes(4))
             elif ccs == SDO_CS_ABORT:

@@ -38,6 +38,11 @@ class _PeriodicFrameNode:
         self._next_us = boot_delay_us
         self._bus: DeviceBus | None = None
         self._message: Any = layout.sensor_database().get_message_by_name(self.frame_name)
+        # A field saturates at the range its DBC signal can carry (cantools refuses a value beyond it).
+        self._ranges: dict[str, tuple[float, float]] = {
+            sig.name: (sig.minimum, sig.maximum) for sig in self._message.signals
+            if sig.minimum is not None and sig.maximum is not None
+        }
         self.counter = 0
         self.silenced = False
 
@@ -54,6 +59,9 @@ class _PeriodicFrameNode:
             return
         signals["counter"] = self.counter
         self.counter = (self.counter + 1) & 0xFF
+        for key, (low, high) in self._ranges.items():
+            if key in signals:
+                signals[key] = min(max(signals[key], low), high)
         self._bus.send(self._message.frame_id, self._message.encode(signals, scaling=True, strict=False))
 
     def sample(self, now_us: int, dt_s: float) -> dict[str, float]:

@@ -114,7 +114,10 @@ class WheelDriveNode:
             self._pending_rpdo = None
             self.store.set_local(0x6040, 0, controlword)
             self.store.set_local(0x6071, 0, torque_permille)
+            was_fault = self.sm.state is DriveState.FAULT
             self.sm.on_controlword(controlword)
+            if was_fault and self.sm.state is not DriveState.FAULT:
+                self._clear_fault()
         position = self._position_counts(now_us)
         velocity = 0
         if self._last_sample is not None:
@@ -162,6 +165,9 @@ class WheelDriveNode:
             port.brake_engaged = False
             if abs(port.speed_rad_s) < QUICK_STOP_DONE_RAD_S:
                 self.sm.reaction_done()
+                # the ramp is over: power stage off and brake on now, as the statusword says from this tick
+                port.motor_torque_nm = 0.0
+                port.brake_engaged = True
         else:
             port.motor_torque_nm = 0.0
             port.brake_engaged = True
@@ -196,6 +202,13 @@ class WheelDriveNode:
         self.store.set_local(0x603F, 0, code)
         self.store.set_local(0x1001, 0, 0x01)
         self._send(layout.COB_EMCY_BASE + self.node_id, _EMCY.pack(code, 0x01, bytes(5)))
+
+    def _clear_fault(self) -> None:
+        """Fault reset (transition 15): the error register clears and the EMCY producer says so
+        with error code 0x0000 (CiA 301 'error reset or no error'); 0x603F keeps the last error."""
+        self.fault_code = EmcyCode.NO_ERROR
+        self.store.set_local(0x1001, 0, 0x00)
+        self._send(layout.COB_EMCY_BASE + self.node_id, _EMCY.pack(EmcyCode.NO_ERROR, 0x00, bytes(5)))
 
     def _check_write(self, index: int, subindex: int, value: int) -> None:
         if index == 0x1017:

@@ -54,7 +54,7 @@ class LockstepCanChannel:
             is_remote_frame=msg.is_remote_frame,
             is_error_frame=msg.is_error_frame,
             dlc=msg.dlc,
-            data=msg.data,
+            data=bytes(msg.data),  # a copy: a sender may reuse and change its message after send()
             channel=self.name,
             check=False,
         )
@@ -84,6 +84,15 @@ class LockstepCanBus(can.BusABC):
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._channel.transmit(self, msg)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        # BusABC.recv loops until its timeout runs out (forever for None): here nothing can arrive while
+        # we wait, so take the first queued frame that passes the filters, or None at once.
+        while self.queue:
+            msg = self.queue.popleft()
+            if self._matches_filters(msg):
+                return msg
+        return None
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         if self.queue:

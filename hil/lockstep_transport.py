@@ -47,6 +47,8 @@ class LockstepLedger:
     entries: list[_Entry] = field(default_factory=list)
     liveliness: list[_Entry] = field(default_factory=list)
     foreign_messages: int = 0
+    # When set, every payload published is kept here as (key, payload): for tests and recorders.
+    captured: list[tuple[str, bytes]] | None = None
     _publishers: int = 0
 
     def new_publisher_id(self) -> int:
@@ -81,6 +83,8 @@ class _LockstepOutlet:
         self._seq += 1
         sent_us = self._ledger.clock.now_us()
         self._ledger.entries.append(_Entry(self._key, sent_us, self._id, self._seq))
+        if self._ledger.captured is not None:
+            self._ledger.captured.append((self._key, payload))
         self._pub.put(payload, attachment=_ATTACHMENT.pack(sent_us, self._id, self._seq))
 
 
@@ -90,7 +94,8 @@ class _LockstepInbox:
         self._key_expr = key_expr
         self._matches = _Matcher(key_expr)
         self._ledger = ledger
-        self._cursor = 0
+        # As with Zenoh itself, a subscription receives what is published after it was declared.
+        self._cursor = len(ledger.entries)
         self._expected: set[tuple[int, int]] = set()
         self._arrived: dict[tuple[int, int], tuple[int, Received]] = {}
 
@@ -135,6 +140,9 @@ class _LockstepInbox:
             sent_us, publisher, seq = _ATTACHMENT.unpack(raw)
             self._arrived[(publisher, seq)] = (sent_us, Received(str(sample.key_expr), sample.payload.to_bytes()))
 
+    def undeclare(self) -> None:
+        self._sub.undeclare()  # type: ignore[no-untyped-call]  # untyped in zenoh's stub
+
 
 class _LockstepToken:
     def __init__(self, session: zenoh.Session, key: str, ledger: LockstepLedger) -> None:
@@ -155,27 +163,35 @@ class _LockstepLiveliness:
         self._key_expr = key_expr
         self._matches = _Matcher(key_expr)
         self._ledger = ledger
-        self._cursor = 0
         self._arrived: dict[tuple[str, bool], int] = {}  # every event seen from Zenoh
         self._available: dict[tuple[str, bool], int] = {}  # announced events seen, not yet delivered
         self._unexpected: list[LivelinessEvent] = []
+        # Tokens alive now reach a new watcher as Zenoh's history: they are delivered first.
+        alive: dict[str, bool] = {}
+        for e in ledger.liveliness:
+            alive[e.key] = bool(e.alive)
+        self._history = [LivelinessEvent(k, True) for k, up in alive.items() if up and self._matches(k)]
+        self._cursor = self._first = len(ledger.liveliness)
+        self._history_events = {(h.key, True) for h in self._history}
 
     def drain(self) -> list[LivelinessEvent]:
         ledger = self._ledger
         due_by = ledger.clock.now_us() - ledger.latency_us
         out: list[LivelinessEvent] = []
         deadline = time.monotonic() + ledger.timeout_s
+        pending = [(h.key, True) for h in self._history]
+        self._history = []
         while self._cursor < len(ledger.liveliness) and ledger.liveliness[self._cursor].sent_us <= due_by:
             e = ledger.liveliness[self._cursor]
             self._cursor += 1
-            if not self._matches(e.key):
-                continue
-            event = (e.key, bool(e.alive))
+            if self._matches(e.key):
+                pending.append((e.key, bool(e.alive)))
+        for event in pending:
             while self._available.get(event, 0) == 0:
                 if not self._receive_one():
                     if time.monotonic() > deadline:
-                        raise PeerLostError(f"liveliness {self._key_expr!r}: token {e.key} "
-                                       f"{'declared' if e.alive else 'undeclared'} but never seen")
+                        raise PeerLostError(f"liveliness {self._key_expr!r}: token {event[0]} "
+                                            f"{'declared' if event[1] else 'undeclared'} but never seen")
                     time.sleep(0.0001)
             self._available[event] -= 1
             out.append(LivelinessEvent(*event))
@@ -193,21 +209,30 @@ class _LockstepLiveliness:
             return False
         event = (str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
         self._arrived[event] = self._arrived.get(event, 0) + 1
-        announced = sum(1 for e in self._ledger.liveliness if (e.key, bool(e.alive)) == event)
+        # What this watch can still receive: the history it started with plus what was declared since.
+        announced = sum(1 for e in self._ledger.liveliness[self._first:] if (e.key, bool(e.alive)) == event)
+        announced += 1 if event in self._history_events else 0
         if self._arrived[event] > announced:
             self._unexpected.append(LivelinessEvent(*event))
         else:
             self._available[event] = self._available.get(event, 0) + 1
         return True
 
+    def undeclare(self) -> None:
+        self._sub.undeclare()  # type: ignore[no-untyped-call]  # untyped in zenoh's stub
+
 
 class LockstepTransport:
     """The `Transport` of one bench component (one Zenoh session) under lockstep delivery."""
 
     def __init__(self, session: zenoh.Session, ledger: LockstepLedger) -> None:
+        if ledger.latency_us < 1:
+            raise ValueError("lockstep delivery needs a latency of at least 1 us: a message cannot be due "
+                             "at the instant it is sent")
         self.session = session
         self.ledger = ledger
         self._outlets: dict[str, _LockstepOutlet] = {}
+        self._subscriptions: list[_LockstepInbox | _LockstepLiveliness] = []
 
     def publisher(self, key: str) -> _LockstepOutlet:
         if key not in self._outlets:
@@ -215,13 +240,23 @@ class LockstepTransport:
         return self._outlets[key]
 
     def subscribe(self, key_expr: str) -> _LockstepInbox:
-        return _LockstepInbox(self.session, key_expr, self.ledger)
+        inbox = _LockstepInbox(self.session, key_expr, self.ledger)
+        self._subscriptions.append(inbox)
+        return inbox
 
     def declare_token(self, key: str) -> _LockstepToken:
         return _LockstepToken(self.session, key, self.ledger)
 
     def watch_liveliness(self, key_expr: str) -> _LockstepLiveliness:
-        return _LockstepLiveliness(self.session, key_expr, self.ledger)
+        watch = _LockstepLiveliness(self.session, key_expr, self.ledger)
+        self._subscriptions.append(watch)
+        return watch
+
+    def undeclare_subscriptions(self) -> None:
+        """Drop every subscription of this transport (a component restarting on the same session)."""
+        for sub in self._subscriptions:
+            sub.undeclare()
+        self._subscriptions = []
 
     def close(self) -> None:
         self.session.close()  # type: ignore[no-untyped-call]  # zenoh's stub leaves close() untyped

@@ -70,9 +70,9 @@ class SilBench:
         self._sessions: list[zenoh.Session] = []
         self.fleet_endpoint = free_loopback_endpoint()
         fleet_session = self._open([self.fleet_endpoint, *zenoh_listen], [])
-        self.fleet = FleetManager(scenario.layout, TaskStore(db_path), LockstepTransport(fleet_session, self.ledger),
-                                  self.clock)
         self._fleet_session = fleet_session
+        self._fleet_transport = LockstepTransport(fleet_session, self.ledger)
+        self.fleet = FleetManager(scenario.layout, TaskStore(db_path), self._fleet_transport, self.clock)
         self.agvs: list[AgvRig] = []
         seeds = np.random.SeedSequence(self.seed).spawn(len(scenario.agvs))
         run_tag = uuid.uuid4().hex[:8]  # channel names are process-global: keep two benches apart
@@ -137,6 +137,15 @@ class SilBench:
                 add(group, f"{rig.serial}.onboard", _runner(c, group))
             add("device_firmware", f"{rig.serial}.firmware", rig.firmware.step)
         add("physics", "plant", lambda _t: self.plant.step())
+
+    def restart_fleet_manager(self) -> FleetManager:
+        """Kill the fleet manager between two steps and start a new one on the same SQLite file, as
+        a daemon restarted after a crash: it knows only what the database holds."""
+        self._fleet_transport.undeclare_subscriptions()
+        self.fleet.close()
+        self._fleet_transport = LockstepTransport(self._fleet_session, self.ledger)
+        self.fleet = FleetManager(self.scenario.layout, TaskStore(self.db_path), self._fleet_transport, self.clock)
+        return self.fleet
 
     # -- running -------------------------------------------------------------------------------------
     def _release_tasks(self, now_us: int) -> None:

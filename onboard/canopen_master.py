@@ -230,7 +230,13 @@ class CanopenMaster:
             if error is not None or data is None:
                 self._fault("sdoFailed", d.node_id, error or "empty answer", self._phase_since_us)
                 return
-            d.rated_torque_nm = int.from_bytes(data, "little") / 1000.0
+            rated_mnm = int.from_bytes(data, "little")
+            if rated_mnm <= 0:
+                # No torque could ever be commanded (send_cycle divides by it): refuse to go on.
+                self._fault("sdoFailed", d.node_id, f"drive {d.node_id} reports rated torque 0x6076 = 0",
+                            self._phase_since_us)
+                return
+            d.rated_torque_nm = rated_mnm / 1000.0
         return done
 
     def _on_resolution(self, d: DriveStatus) -> Callable[[bytes | None, str | None], None]:
@@ -239,7 +245,13 @@ class CanopenMaster:
                 self._fault("sdoFailed", d.node_id, error or "empty answer", self._phase_since_us)
                 return
             d.counts_per_rev = int.from_bytes(data, "little")
-            d.configured = d.rated_torque_nm is not None and d.counts_per_rev > 0
+            if d.counts_per_rev <= 0:
+                # Without a resolution the drive never counts as configured and the master would wait
+                # in CONFIGURING forever (no heartbeat watch there yet): fail the configuration instead.
+                self._fault("sdoFailed", d.node_id, f"drive {d.node_id} reports encoder resolution 0x608F:1 = 0",
+                            self._phase_since_us)
+                return
+            d.configured = d.rated_torque_nm is not None
         return done
 
     # -- cyclic output -----------------------------------------------------------------------------

@@ -57,7 +57,9 @@ def within_deviation(node: Node, x_m: float, y_m: float, yaw_rad: float) -> bool
     p = node.node_position
     if p is None:
         return False
-    tol_xy = p.allowed_deviation_xy if p.allowed_deviation_xy is not None else DEFAULT_DEVIATION_XY_M
+    # allowedDeviationXY = 0 means "no deviation beyond the vehicle's normal tolerance" (order.schema),
+    # not an exact hit, which no real pose would ever make.
+    tol_xy = p.allowed_deviation_xy if p.allowed_deviation_xy else DEFAULT_DEVIATION_XY_M
     if math.hypot(x_m - p.x, y_m - p.y) > tol_xy:
         return False
     if p.theta is None:

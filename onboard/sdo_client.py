@@ -52,6 +52,9 @@ class SdoClient:
 
     def write(self, node_id: int, index: int, subindex: int, value: int, size: int, on_done: SdoCallback,
               signed: bool = False) -> None:
+        if not 1 <= size <= 4:
+            # An expedited download carries 1 to 4 bytes; more would build a corrupt command byte later.
+            raise ValueError(f"expedited SDO download of 0x{index:04X}:{subindex}: size {size}, expected 1 to 4")
         payload = value.to_bytes(size, "little", signed=signed)
         self._queues.setdefault(node_id, deque()).append(_Request(node_id, index, subindex, payload, on_done))
 

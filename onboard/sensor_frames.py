@@ -18,6 +18,7 @@ class SensorChannel:
     received: int = 0
     lost: int = 0  # gaps in the rolling counter
     malformed: int = 0
+    stale: int = 0  # frames repeating the previous counter: a stuck sender, not a new sample
     _last_counter: int | None = None
 
     def fresh(self, now_us: int, timeout_ms: int = rates.SENSOR_STALE_TIMEOUT_MS) -> bool:
@@ -54,6 +55,10 @@ class SensorFrames:
             return True
         counter = int(values.get("counter", 0))
         if channel._last_counter is not None:
+            if counter == channel._last_counter:
+                # The same sample again (not 255 lost ones): it must not count as fresh data either.
+                channel.stale += 1
+                return True
             channel.lost += (counter - channel._last_counter - 1) & 0xFF
         channel._last_counter = counter
         channel.values = values

@@ -36,6 +36,7 @@ class Supervisor:
         self.mode = Mode.BOOT
         self.faults: list[Error] = []
         self._resume_requested = False
+        self._booted = False  # the BOOT conditions were met once; an ESTOP during BOOT must not skip them
         self.transitions: list[tuple[int, Mode]] = []
 
     def request_resume(self) -> None:
@@ -53,7 +54,7 @@ class Supervisor:
             return Mode.FAULT
         for kind, node_id, description in h.drive_faults:
             self._latch(kind, description, ("nodeId", str(node_id)))
-        if self.mode is not Mode.BOOT:
+        if self._booted:
             if not h.imu_fresh:
                 self._latch("sensorStale", "IMU frames stopped arriving", ("sensor", "imu"))
             if not h.estop_fresh:
@@ -66,8 +67,10 @@ class Supervisor:
         if self.mode is Mode.ESTOP and not self._resume_requested:
             return Mode.ESTOP
         self._resume_requested = False
-        if self.mode is Mode.BOOT and not (h.drives_operational and h.imu_fresh and h.estop_fresh):
-            return Mode.BOOT
+        if not self._booted:
+            if not (h.drives_operational and h.imu_fresh and h.estop_fresh):
+                return Mode.BOOT
+            self._booted = True
         return Mode.AUTO if has_work else Mode.IDLE
 
     def _latch(self, error_type: str, description: str, reference: tuple[str, str]) -> None:

@@ -55,6 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
         fleet.add_parser(name, help=text)
     for p in (submit, fleet.choices["list"], fleet.choices["status"]):
         p.add_argument("--connect", type=_endpoint, default=DEFAULT_FLEET_ENDPOINT, help="the daemon's endpoint")
+        p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the daemon's answer")
     return parser
 
 
@@ -93,11 +94,13 @@ def _fleet(args: argparse.Namespace) -> int:
         daemon.run_daemon(daemon.load_daemon_config(args.config))
         return 0
     if args.fleet_command == "submit":
-        reply = daemon.submit_task_remote(args.connect, args.from_node, args.to_node)
+        reply = daemon.submit_task_remote(args.connect, args.from_node, args.to_node, timeout_s=args.timeout)
         print(json.dumps(reply, indent=2))
         return 1 if "error" in reply else 0
-    rows = daemon.list_tasks_remote(args.connect) if args.fleet_command == "list" else \
-        daemon.list_vehicles_remote(args.connect)
+    if args.fleet_command == "list":
+        rows = daemon.list_tasks_remote(args.connect, timeout_s=args.timeout)
+    else:
+        rows = daemon.list_vehicles_remote(args.connect, timeout_s=args.timeout)
     print(json.dumps(rows, indent=2))
     return 0
 

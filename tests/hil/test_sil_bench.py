@@ -1,0 +1,211 @@
+"""End-to-end lockstep SIL runs: the whole stack on the smoke scenario, and the failures the
+foundation must handle (a malformed order, a drive that falls silent, a fleet manager restart)."""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import zenoh
+
+from fleet_manager.task_store import TaskState
+from hil.scenario import SCENARIOS_DIR, load_scenario
+from hil.sil_bench import SilBench
+from interfaces.vda5050 import Topic, parse_topic_key, topic_key, validate
+from interfaces.zenoh_transport import free_loopback_endpoint, open_session
+
+pytestmark = pytest.mark.slow
+
+SMOKE = SCENARIOS_DIR / "smoke.yaml"
+REQUIRED_SUMMARY_FIELDS = {"tasks_total", "tasks_done", "collisions", "sim_time_s", "wall_time_s",
+                           "real_time_factor", "position_rmse_m", "deadline_overruns"}
+
+
+def deterministic_part(summary: dict[str, Any]) -> dict[str, Any]:
+    """The summary without the fields measured on the wall clock (it names them itself)."""
+    out = json.loads(json.dumps(summary))
+    for field in out["wall_clock_fields"]:
+        if field.startswith("agvs.*."):
+            for agv in out["agvs"].values():
+                agv.pop(field.removeprefix("agvs.*."))
+        else:
+            out.pop(field)
+    return out
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
+    """One smoke run with every published message captured and an outside observer attached."""
+    listen = free_loopback_endpoint()
+    bench = SilBench(load_scenario(SMOKE), db_path=tmp_path_factory.mktemp("smoke") / "fleet.sqlite",
+                     zenoh_listen=(listen,))
+    bench.ledger.captured = []
+    observed: list[str] = []
+    lock = threading.Lock()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        with lock:
+            observed.append(str(sample.key_expr))
+
+    observer = open_session(connect=[listen])
+    subscriber = observer.declare_subscriber("uagv/**", on_sample)
+    deadline = time.monotonic() + 5.0
+    while len(list(observer.info.peers_zid())) < 1 + len(bench.agvs) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    time.sleep(0.3)  # let the observer's subscription reach every peer
+    try:
+        bench.run()
+        time.sleep(0.3)
+        with lock:
+            seen = list(observed)
+        yield {"bench": bench, "summary": bench.summary(), "captured": list(bench.ledger.captured), "observed": seen}
+    finally:
+        subscriber.undeclare()
+        observer.close()
+        bench.close()
+
+
+def test_smoke_run_completes_every_task_without_collision(smoke_run: dict[str, Any]) -> None:
+    s = smoke_run["summary"]
+    assert s.keys() >= REQUIRED_SUMMARY_FIELDS
+    assert s["ended_by"] == "all tasks done"
+    assert s["tasks_total"] == 2
+    assert s["tasks_done"] == 2
+    assert s["collisions"] == 0
+    assert s["sim_time_s"] < 60.0
+    # wheel odometry + gyro over a short run: centimetre-level
+    assert s["position_rmse_m"] < 0.05
+    assert s["position_max_error_m"] < 0.10
+    for agv in s["agvs"].values():
+        assert agv["mode"] == "IDLE" and agv["errors"] == []
+        assert agv["distance_driven_m"] > 3.0
+        assert agv["orders_accepted"] == 1
+        # one SYNC, four RPDOs, eight TPDOs per 5 ms cycle plus sensors and heartbeats
+        assert 1800 < agv["can_frames_per_sim_s"] < 2300
+
+
+def test_every_message_produced_validates_against_the_official_schemas(smoke_run: dict[str, Any]) -> None:
+    captured: list[tuple[str, bytes]] = smoke_run["captured"]
+    by_topic: dict[Topic, int] = {}
+    for key, payload in captured:
+        _, _, topic = parse_topic_key(key)
+        message = json.loads(payload)
+        assert validate(topic, message) == [], f"{key}: {validate(topic, message)}"
+        by_topic[topic] = by_topic.get(topic, 0) + 1
+    assert {Topic.ORDER, Topic.STATE, Topic.CONNECTION, Topic.FACTSHEET, Topic.VISUALIZATION} <= by_topic.keys()
+    assert by_topic[Topic.ORDER] == 2
+
+
+def test_states_report_order_progress_and_header_ids_count_per_topic(smoke_run: dict[str, Any]) -> None:
+    states = [json.loads(p) for k, p in smoke_run["captured"] if k.endswith("/agv1/state")]
+    assert [s["headerId"] for s in states] == list(range(len(states)))
+    finished = [s for s in states if s["orderId"] and not s["nodeStates"]
+                and all(a["actionStatus"] == "FINISHED" for a in s["actionStates"])]
+    assert finished, "agv1 never reported its order finished"
+    assert finished[-1]["lastNodeId"] == "B2"
+    # at least one state per second of simulated time (VDA 5050 asks for one every 30 s at least)
+    assert len(states) >= smoke_run["summary"]["sim_time_s"] * 0.9
+
+
+def test_an_outside_observer_on_zenoh_listen_sees_the_traffic(smoke_run: dict[str, Any]) -> None:
+    observed: list[str] = smoke_run["observed"]
+    assert any(k.endswith("/agv1/state") for k in observed)
+    assert any(k.endswith("/agv2/state") for k in observed)
+    assert any(k.endswith("/order") for k in observed)
+
+
+def test_the_same_scenario_and_seed_give_an_identical_summary(smoke_run: dict[str, Any], tmp_path: Path) -> None:
+    again = SilBench(load_scenario(SMOKE), db_path=tmp_path / "fleet.sqlite")
+    try:
+        again.run()
+        summary = again.summary()
+    finally:
+        again.close()
+    assert deterministic_part(summary) == deterministic_part(smoke_run["summary"])
+
+
+def test_another_seed_gives_another_run(smoke_run: dict[str, Any], tmp_path: Path) -> None:
+    other = SilBench(load_scenario(SMOKE), seed=11, db_path=tmp_path / "fleet.sqlite")
+    try:
+        other.run()
+        summary = other.summary()
+    finally:
+        other.close()
+    assert summary["tasks_done"] == 2
+    assert deterministic_part(summary) != deterministic_part(smoke_run["summary"])
+
+
+# -- failures -----------------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def bench(tmp_path: Path) -> Iterator[SilBench]:
+    b = SilBench(load_scenario(SMOKE), db_path=tmp_path / "fleet.sqlite")
+    try:
+        yield b
+    finally:
+        b.close()
+
+
+def _run_until(bench: SilBench, condition: Any, limit_s: float) -> None:
+    end = bench.clock.now_us() + round(limit_s * 1e6)
+    while bench.clock.now_us() < end:
+        bench.scheduler.run_until(bench.clock.now_us() + 100_000)
+        if condition():
+            return
+    raise AssertionError(f"condition not met within {limit_s} s of simulated time")
+
+
+def test_a_malformed_order_is_rejected_in_state_errors_and_the_current_order_kept(bench: SilBench) -> None:
+    agv1 = bench.agvs[0].computer
+    _run_until(bench, lambda: agv1.executor.order_id != "" and agv1.supervisor.may_drive, 10.0)
+    order_id = agv1.executor.order_id
+    key = topic_key(bench.scenario.vehicle.manufacturer, "agv1", Topic.ORDER)
+    outlet = bench.fleet.transport.publisher(key)
+    outlet.put(b'{"headerId": 99, "orderId": 12, "nodes": "not a list"}')
+    bench.scheduler.run_until(bench.clock.now_us() + 200_000)
+    state = agv1.build_state()
+    errors = [e for e in state.errors if e.error_type == "validationError"]
+    assert errors and errors[0].error_level == "WARNING"
+    assert state.order_id == order_id  # the vehicle keeps its order
+    _run_until(bench, lambda: bench.tasks_done() == 2, 60.0)  # the running order still completes
+    # VDA 5050 §6.6.4.1: the warning is reported until the vehicle accepts a new order
+    assert [e.error_type for e in agv1.build_state().errors] == ["validationError"]
+
+
+def test_a_drive_that_stops_its_heartbeat_faults_the_vehicle_and_stops_the_wheels(bench: SilBench) -> None:
+    rig = bench.agvs[0]
+    body = rig.firmware.body
+    _run_until(bench, lambda: math.hypot(*body.velocity_world) > 0.3, 15.0)
+    rig.firmware.drives[0].crash()
+    crash_s = bench.clock.now_s()
+    _run_until(bench, lambda: rig.computer.supervisor.mode == "FAULT", 1.0)
+    assert bench.clock.now_s() - crash_s <= 0.4  # consumer timeout 250 ms, checked every 5 ms
+    bench.scheduler.run_until(bench.clock.now_us() + 2_000_000)
+    assert math.hypot(*body.velocity_world) < 0.01
+    assert all(abs(p.speed_rad_s) < 0.05 for p in body.wheels)
+    state = rig.computer.build_state()
+    kinds = {e.error_type: e.error_level for e in state.errors}
+    assert kinds.get("heartbeatLost") == "FATAL"
+    # the fleet manager sees the FATAL error and takes the task away from this vehicle
+    bench.scheduler.run_until(bench.clock.now_us() + 1_000_000)
+    task = next(t for t in bench.fleet.tasks() if t.from_node == "A2")
+    assert task.vehicle != "agv1" or task.state is not TaskState.ASSIGNED
+
+
+def test_a_restarted_fleet_manager_finishes_the_task_it_finds_in_sqlite(bench: SilBench) -> None:
+    _run_until(bench, lambda: all(t.state is TaskState.ASSIGNED for t in bench.fleet.tasks())
+               and len(bench.fleet.tasks()) == 2, 10.0)
+    sent_before = bench.fleet.stats["orders_sent"]
+    assert sent_before == 2
+    restarted = bench.restart_fleet_manager()
+    assert restarted.stats["tasks_recovered"] == 2
+    _run_until(bench, lambda: bench.tasks_done() == 2, 60.0)
+    assert restarted.stats["orders_sent"] == 0  # nothing sent twice
+    assert all(t.state is TaskState.DONE for t in restarted.tasks())

@@ -1,0 +1,93 @@
+"""Layout and vehicle files: the shipped ones load; bad ones fail with file, field and expectation."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from hil.scenario import LAYOUTS_DIR
+from interfaces.config_loading import ConfigError
+from interfaces.layout import load_layout
+from interfaces.vehicle import DEFAULT_VEHICLE_FILE, load_vehicle
+
+LAYOUT = """\
+layout:
+  name: t
+  floor: {size_m: [10, 6]}
+  shelves:
+    - {id: S1, center: [5, 3], size_m: [2, 0.8]}
+  nodes:
+    - {id: a, position: [1, 1]}
+    - {id: b, position: [9, 1], theta_deg: 90}
+    - {id: c, position: [9, 5]}
+  edges:
+    - {from: a, to: b}
+    - {from: b, to: c}
+"""
+
+
+def test_shipped_layouts_load_and_are_connected() -> None:
+    for path in LAYOUTS_DIR.glob("*.yaml"):
+        layout = load_layout(path)
+        assert len(layout.nodes) >= 2 and layout.edges
+
+
+def test_layout_geometry(tmp_path: Path) -> None:
+    path = tmp_path / "l.yaml"
+    path.write_text(LAYOUT)
+    layout = load_layout(path)
+    assert layout.map_id == "t"
+    assert layout.nodes["b"].theta_rad == pytest.approx(math.pi / 2)
+    assert layout.edge_between("b", "a") is not None and layout.edge_between("a", "c") is None
+    assert layout.edges[0].length_m == pytest.approx(8.0)
+    assert layout.shelves[0].contains(5.0, 3.3) and not layout.shelves[0].contains(5.0, 3.5)
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "field", "expected"),
+    [
+        ("{id: c, position: [9, 5]}", "{id: c, position: [5, 3]}", "layout.nodes[2].position", "clear of shelf S1"),
+        ("{id: c, position: [9, 5]}", "{id: c, position: [12, 5]}", "layout.nodes[2].position", "inside the floor"),
+        ("{from: b, to: c}", "{from: b, to: d}", "layout.edges[1].to", "a node id declared under nodes"),
+        ("{id: b, position: [9, 1], theta_deg: 90}", "{id: a, position: [9, 1]}", "layout.nodes[1].id",
+         "not used by another node"),
+        ("    - {from: b, to: c}\n", "", "layout.edges", "a connected graph"),
+        ("floor: {size_m: [10, 6]}", "floor: {size_m: [10]}", "layout.floor.size_m", "a pair [x, y]"),
+    ],
+)
+def test_bad_layout_fields(tmp_path: Path, old: str, new: str, field: str, expected: str) -> None:
+    path = tmp_path / "l.yaml"
+    path.write_text(LAYOUT.replace(old, new))
+    with pytest.raises(ConfigError) as err:
+        load_layout(path)
+    assert str(err.value).startswith(f"{path}: field '{field}'"), str(err.value)
+    assert expected in str(err.value)
+
+
+def test_the_default_vehicle_loads() -> None:
+    spec = load_vehicle()
+    assert spec.wheels.k_m == pytest.approx(0.55)
+    assert spec.drive.max_torque_nm == pytest.approx(20.0)
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "field"),
+    [
+        ("mass_kg: 120.0", "mass_kg: 0", "vehicle.chassis.mass_kg"),
+        ("radius_m: 0.0762", "radius_m: '6 inch'", "vehicle.wheels.radius_m"),
+        ("half_wheelbase_m: 0.30", "half_wheelbase_m: 0.5", "vehicle.wheels.half_wheelbase_m"),
+        ("max_torque_permille: 2000", "max_torque_permille: 2000.5", "vehicle.drive.max_torque_permille"),
+        ("drive_efficiency: 0.85", "drive_efficiency: 1.2", "vehicle.battery.drive_efficiency"),
+        ("empty_voltage_v: 42.0", "empty_voltage_v: 60.0", "vehicle.battery.empty_voltage_v"),
+    ],
+)
+def test_bad_vehicle_fields(tmp_path: Path, old: str, new: str, field: str) -> None:
+    text = DEFAULT_VEHICLE_FILE.read_text()
+    assert old in text
+    path = tmp_path / "v.yaml"
+    path.write_text(text.replace(old, new))
+    with pytest.raises(ConfigError) as err:
+        load_vehicle(path)
+    assert str(err.value).startswith(f"{path}: field '{field}'"), str(err.value)
