@@ -19,6 +19,7 @@ class CanInterface:
         self.frames_invalid = 0  # error, remote or extended-id frames: not part of this bus' protocol
         self.frames_sent = 0
         self.send_errors = 0
+        self.receive_errors = 0
         self._handlers: list[Callable[[int, bytes, int], bool]] = []
 
     def route_to(self, master: CanopenMaster, sensors: SensorFrames) -> None:
@@ -32,11 +33,18 @@ class CanInterface:
             # A full transmit queue or a bus-off controller: the frame is lost; the watchdogs see it.
             self.send_errors += 1
 
+    def _recv(self) -> can.Message | None:
+        try:
+            return self.bus.recv(0.0)
+        except can.CanError:
+            # A controller in bus-off or a vanished adapter: counted; the heartbeat watch reacts.
+            self.receive_errors += 1
+            return None
+
     def poll(self, now_us: int) -> int:
         """Deliver every frame that has arrived; returns how many."""
         n = 0
-        recv = self.bus.recv
-        while (msg := recv(0.0)) is not None:
+        while (msg := self._recv()) is not None:
             n += 1
             if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
                 self.frames_invalid += 1

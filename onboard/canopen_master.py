@@ -24,6 +24,7 @@ from interfaces.can.cia402 import MODE_CYCLIC_SYNC_TORQUE, Controlword, DriveSta
 from onboard.sdo_client import SdoClient
 
 _EMCY = struct.Struct("<HB5s")
+PDO_TIMEOUT_CYCLES = 4  # SYNC periods without a drive's TPDO1 before its wheel speed counts as lost
 
 
 class MasterPhase(Enum):
@@ -179,6 +180,8 @@ class CanopenMaster:
             self.sdo.step(now_us)
             if self.sdo.idle and all(d.configured for d in self.drives.values()):
                 self._nmt(NmtCommand.START, 0)
+                for d in self.drives.values():
+                    d.nmt_state = None  # unknown until a heartbeat sent after the start command
                 self._configured_at_us = now_us
                 self._enter(MasterPhase.ENABLING, now_us)
         elif phase is MasterPhase.ENABLING:
@@ -189,24 +192,39 @@ class CanopenMaster:
                 stuck = laggard.drive_state.value if laggard.drive_state else "unknown"
                 self._fault("enableTimeout", laggard.node_id, f"drive {laggard.node_id} stuck in '{stuck}'", now_us)
         elif phase is MasterPhase.OPERATIONAL:
-            for d in self.drives.values():
-                if d.drive_state is not DriveState.OPERATION_ENABLED:
-                    state = d.drive_state.value if d.drive_state else "unknown"
-                    self._fault("driveFault", d.node_id, f"drive {d.node_id} ({d.wheel}) left operation: {state}",
-                                now_us)
-                    break
-        if self._configured_at_us is not None and self.phase is not MasterPhase.FAULT:
-            self._watch_heartbeats(now_us)
+            self._watch_operation(now_us)
+        if self._configured_at_us is not None:
+            self._watch_heartbeats(now_us)  # also in FAULT: which nodes are gone is worth reporting
+
+    def _watch_operation(self, now_us: int) -> None:
+        """In operation every drive must stay enabled, NMT operational, and answer each SYNC."""
+        pdo_timeout_us = PDO_TIMEOUT_CYCLES * rates.RATES["wheel_loop"].period_us
+        for d in self.drives.values():
+            if d.drive_state is not DriveState.OPERATION_ENABLED:
+                state = d.drive_state.value if d.drive_state else "unknown"
+                self._fault("driveFault", d.node_id, f"drive {d.node_id} ({d.wheel}) left operation: {state}", now_us)
+                return
+            if d.nmt_state is not None and d.nmt_state is not NmtState.OPERATIONAL:
+                self._fault("driveFault", d.node_id,
+                            f"drive {d.node_id} ({d.wheel}) reports NMT {d.nmt_state.name} in operation", now_us)
+                return
+            if d.tpdo1_us is not None and now_us - d.tpdo1_us > pdo_timeout_us:
+                self._fault("pdoTimeout", d.node_id,
+                            f"no TPDO1 from drive {d.node_id} ({d.wheel}) for {(now_us - d.tpdo1_us) // 1000} ms",
+                            now_us)
+                return
 
     def _watch_heartbeats(self, now_us: int) -> None:
         timeout_us = self.config.consumer_timeout_ms * 1000
+        configured_at = self._configured_at_us
+        assert configured_at is not None
         for d in self.drives.values():
-            last = d.last_heartbeat_us if d.last_heartbeat_us is not None else self._configured_at_us
-            assert last is not None
+            # The producers run from their 0x1017 write on: a boot-up seen long before (a drive that
+            # booted early while another was still missing) does not start the consumer's clock.
+            last = configured_at if d.last_heartbeat_us is None else max(d.last_heartbeat_us, configured_at)
             if now_us - last > timeout_us:
                 self._fault("heartbeatLost", d.node_id,
                             f"no heartbeat from drive {d.node_id} ({d.wheel}) for {(now_us - last) // 1000} ms", now_us)
-                return
 
     def _configure_all(self) -> None:
         cfg = self.config
@@ -263,9 +281,10 @@ class CanopenMaster:
                 d = self.drives[nid]
                 controlword = self._controlword_for(d)
                 torque = 0
-                if self.phase is MasterPhase.OPERATIONAL and d.rated_torque_nm:
+                demand_nm = float(torques_nm[i])
+                if self.phase is MasterPhase.OPERATIONAL and d.rated_torque_nm and math.isfinite(demand_nm):
                     limit = self.config.max_torque_permille
-                    torque = max(-limit, min(limit, round(float(torques_nm[i]) * 1000.0 / d.rated_torque_nm)))
+                    torque = max(-limit, min(limit, round(demand_nm * 1000.0 / d.rated_torque_nm)))
                 self._send(layout.COB_RPDO1_BASE + nid, self._rpdo.pack(controlword, torque))
                 self.stats.rpdos_sent += 1
         if self.phase is not MasterPhase.WAITING_BOOT and self.phase is not MasterPhase.RESETTING:
@@ -312,6 +331,10 @@ class CanopenMaster:
         self._phase_since_us = now_us
 
     def _fault(self, kind: str, node_id: int, description: str, now_us: int) -> None:
+        # Each cause is reported once; later causes still add to the list (a crash shows as a PDO
+        # timeout first, then as a lost heartbeat), while the FAULT phase stays latched.
+        if any((f.kind, f.node_id) == (kind, node_id) for f in self.stats.faults):
+            return
         self.stats.faults.append(MasterFault(kind, node_id, description))
         if self.phase is not MasterPhase.FAULT:
             self._enter(MasterPhase.FAULT, now_us)

@@ -64,6 +64,8 @@ class FleetLink:
                 self.manufacturer, self.serial_number)
 
     def go_online(self, factsheet: Factsheet) -> None:
+        if self._token is not None:
+            return  # already online: one token per vehicle
         self._token = self._transport.declare_token(topic_key(self.manufacturer, self.serial_number, Topic.CONNECTION))
         self.send(Connection(*self.header(Topic.CONNECTION), connection_state=ConnectionState.ONLINE))
         self.send(factsheet)

@@ -37,12 +37,14 @@ class Supervisor:
         self.faults: list[Error] = []
         self._resume_requested = False
         self._booted = False  # the BOOT conditions were met once; an ESTOP during BOOT must not skip them
+        self._estop_pressed = False  # the button as last reported, whatever the mode
         self.transitions: list[tuple[int, Mode]] = []
 
     def request_resume(self) -> None:
         self._resume_requested = True
 
     def update(self, now_us: int, health: Health, has_work: bool) -> Mode:
+        self._estop_pressed = health.estop_pressed
         mode = self._next(health, has_work)
         if mode is not self.mode:
             self.mode = mode
@@ -50,10 +52,10 @@ class Supervisor:
         return mode
 
     def _next(self, h: Health, has_work: bool) -> Mode:
+        for kind, node_id, description in h.drive_faults:
+            self._latch(kind, description, ("nodeId", str(node_id)))  # in FAULT too: every cause is reported
         if self.mode is Mode.FAULT:
             return Mode.FAULT
-        for kind, node_id, description in h.drive_faults:
-            self._latch(kind, description, ("nodeId", str(node_id)))
         if self._booted:
             if not h.imu_fresh:
                 self._latch("sensorStale", "IMU frames stopped arriving", ("sensor", "imu"))
@@ -84,10 +86,10 @@ class Supervisor:
 
     def errors(self) -> list[Error]:
         out = list(self.faults)
-        if self.mode is Mode.ESTOP:
+        if self.mode is Mode.ESTOP or self._estop_pressed:
             out.append(Error("eStopPressed", ErrorLevel.FATAL, "emergency stop pressed; release it and resume",
                              error_references=[ErrorReference("sensor", "estop")]))
         return out
 
     def e_stop_field(self) -> str:
-        return EStop.MANUAL if self.mode is Mode.ESTOP else EStop.NONE
+        return EStop.MANUAL if self.mode is Mode.ESTOP or self._estop_pressed else EStop.NONE

@@ -164,7 +164,8 @@ class OnboardComputer:
     def navigation(self, now_us: int) -> None:
         """Order execution and the route follower: the twist the motion layer should reach."""
         ex = self.executor
-        ex.step(now_us)
+        if self.supervisor.mode in (Mode.IDLE, Mode.AUTO):
+            ex.step(now_us)  # load handling stops with the vehicle in ESTOP and FAULT
         x, y, yaw = self.ekf.x_m, self.ekf.y_m, self.ekf.yaw_rad
         vx, vy, _ = self.ekf.velocity_body
         speed = math.hypot(vx, vy)
@@ -230,6 +231,8 @@ class OnboardComputer:
             self._online = True
         inbound = self.link.receive()
         x, y, yaw = self.ekf.x_m, self.ekf.y_m, self.ekf.yaw_rad
+        if inbound.orders or inbound.instant_actions:
+            self._link_errors = []  # a one-off warning holds until the master control sends again
         for topic, reasons in inbound.rejected:
             if topic is Topic.ORDER:
                 self.executor.reject_malformed(reasons)
