@@ -71,6 +71,7 @@ def build_factsheet(spec: VehicleSpec, header: tuple[int, str, str, str, str]) -
                     AgvActionParameter("lastNodeId", "STRING"),
                 ]),
                 AgvAction(actions.STATE_REQUEST, ["INSTANT"], "send a state message now"),
+                AgvAction(actions.RESUME, ["INSTANT"], "leave ESTOP after the e-stop button was released"),
                 AgvAction(actions.FACTSHEET_REQUEST, ["INSTANT"], "send the factsheet now"),
             ],
         ),

@@ -40,8 +40,14 @@ class Supervisor:
         self._estop_pressed = False  # the button as last reported, whatever the mode
         self.transitions: list[tuple[int, Mode]] = []
 
-    def request_resume(self) -> None:
+    def request_resume(self) -> str | None:
+        """An explicit resume after an e-stop; returns why it cannot be done, or None."""
+        if self.mode is not Mode.ESTOP:
+            return f"the vehicle is in {self.mode}, not ESTOP"
+        if self._estop_pressed:
+            return "the e-stop is still pressed"
         self._resume_requested = True
+        return None
 
     def update(self, now_us: int, health: Health, has_work: bool) -> Mode:
         self._estop_pressed = health.estop_pressed
@@ -87,7 +93,8 @@ class Supervisor:
     def errors(self) -> list[Error]:
         out = list(self.faults)
         if self.mode is Mode.ESTOP or self._estop_pressed:
-            out.append(Error("eStopPressed", ErrorLevel.FATAL, "emergency stop pressed; release it and resume",
+            # WARNING, not FATAL: the vehicle is sound and keeps its order; safetyState.eStop says the rest.
+            out.append(Error("eStopPressed", ErrorLevel.WARNING, "emergency stop pressed; release it and resume",
                              error_references=[ErrorReference("sensor", "estop")]))
         return out
 

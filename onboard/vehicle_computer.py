@@ -271,6 +271,11 @@ class OnboardComputer:
                 except (KeyError, TypeError, ValueError):
                     state.action_status = ActionStatus.FAILED
                     state.result_description = "initPosition needs numeric x, y and theta"
+            elif action.action_type == actions.RESUME:
+                refused = self.supervisor.request_resume()
+                if refused is not None:
+                    state.action_status = ActionStatus.FAILED
+                    state.result_description = f"cannot resume: {refused}"
             elif action.action_type == actions.STATE_REQUEST:
                 self._state_requested = True
             elif action.action_type == actions.FACTSHEET_REQUEST:

@@ -15,6 +15,8 @@ STOP_PAUSE = "stopPause"
 INIT_POSITION = "initPosition"
 FACTSHEET_REQUEST = "factsheetRequest"
 STATE_REQUEST = "stateRequest"
+# The project's own instant action (declared in the factsheet): leave ESTOP once the e-stop is released.
+RESUME = "resume"
 
 # Error types from the spec's order handling (VDA 5050 §6.6.3, §6.6.4)
 VALIDATION_ERROR = "validationError"

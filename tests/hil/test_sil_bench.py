@@ -17,7 +17,16 @@ import zenoh
 from fleet_manager.task_store import TaskState
 from hil.scenario import SCENARIOS_DIR, load_scenario
 from hil.sil_bench import SilBench
-from interfaces.vda5050 import Topic, parse_topic_key, topic_key, validate
+from interfaces.vda5050 import (
+    PROTOCOL_VERSION,
+    Action,
+    InstantActions,
+    Topic,
+    encode,
+    parse_topic_key,
+    topic_key,
+    validate,
+)
 from interfaces.zenoh_transport import free_loopback_endpoint, open_session
 
 pytestmark = pytest.mark.slow
@@ -209,3 +218,31 @@ def test_a_restarted_fleet_manager_finishes_the_task_it_finds_in_sqlite(bench: S
     _run_until(bench, lambda: bench.tasks_done() == 2, 60.0)
     assert restarted.stats["orders_sent"] == 0  # nothing sent twice
     assert all(t.state is TaskState.DONE for t in restarted.tasks())
+
+
+def test_an_estop_stops_the_vehicle_until_release_and_resume_then_the_order_goes_on(bench: SilBench) -> None:
+    rig = bench.agvs[0]
+    body, computer = rig.firmware.body, rig.computer
+    _run_until(bench, lambda: math.hypot(*body.velocity_world) > 0.3, 15.0)
+    order_id = computer.executor.order_id
+    rig.firmware.estop.pressed = True
+    _run_until(bench, lambda: computer.supervisor.mode == "ESTOP", 0.5)
+    bench.scheduler.run_until(bench.clock.now_us() + 2_000_000)
+    assert math.hypot(*body.velocity_world) < 0.01
+    state = computer.build_state()
+    assert state.safety_state.e_stop == "MANUAL"
+    assert [(e.error_type, e.error_level) for e in state.errors] == [("eStopPressed", "WARNING")]
+    # released: the vehicle stays put until it is told to resume
+    rig.firmware.estop.pressed = False
+    bench.scheduler.run_until(bench.clock.now_us() + 1_000_000)
+    assert computer.supervisor.mode == "ESTOP" and math.hypot(*body.velocity_world) < 0.01
+    key = topic_key(bench.scenario.vehicle.manufacturer, "agv1", Topic.INSTANT_ACTIONS)
+    resume = InstantActions(0, "2026-01-01T00:00:00.000Z", PROTOCOL_VERSION, bench.scenario.vehicle.manufacturer,
+                            "agv1", [Action("resume", "resume-1", "HARD")])
+    bench.fleet.transport.publisher(key).put(encode(resume))
+    _run_until(bench, lambda: computer.supervisor.mode == "AUTO", 1.0)
+    assert computer.build_state().safety_state.e_stop == "NONE"
+    # the fleet manager kept the order through the e-stop (a warning, not a fault): it finishes
+    _run_until(bench, lambda: bench.tasks_done() == 2, 60.0)
+    task = next(t for t in bench.fleet.tasks() if t.vehicle == "agv1")
+    assert task.order_id == order_id and task.attempts == 0

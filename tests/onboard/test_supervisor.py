@@ -61,7 +61,7 @@ def test_drive_fault_latches_fault_with_fatal_errors_named_by_kind() -> None:
         ("heartbeatLost", ErrorLevel.FATAL, faults[0][2]), ("driveFault", ErrorLevel.FATAL, faults[1][2])]
     assert [refs(e) for e in errors] == [{"nodeId": "2"}, {"nodeId": "3"}]
     # latched: healthy again, a resume, work to do: still FAULT, errors kept, no new transitions
-    sup.request_resume()
+    assert sup.request_resume() == "the vehicle is in FAULT, not ESTOP"
     for t in range(101, 105):
         assert sup.update(t, HEALTHY, True) is Mode.FAULT
     assert len(sup.errors()) == 2
@@ -97,15 +97,16 @@ def test_estop_pressed_then_released_needs_a_resume() -> None:
     assert sup.update(1, health(estop_pressed=True), True) is Mode.ESTOP
     assert not sup.may_drive and sup.e_stop_field() == EStop.MANUAL
     (error,) = sup.errors()
-    assert (error.error_type, error.error_level, refs(error)) == ("eStopPressed", ErrorLevel.FATAL,
+    # a WARNING: the vehicle is sound and keeps its order (safetyState.eStop carries the e-stop)
+    assert (error.error_type, error.error_level, refs(error)) == ("eStopPressed", ErrorLevel.WARNING,
                                                                   {"sensor": "estop"})
     assert sup.faults == []  # not latched as a fault
-    sup.request_resume()  # while still pressed: does not count
+    assert sup.request_resume() == "the e-stop is still pressed"  # refused, and not remembered
     assert sup.update(2, health(estop_pressed=True), True) is Mode.ESTOP
     for t in range(3, 6):  # released, no resume yet
         assert sup.update(t, HEALTHY, True) is Mode.ESTOP
     assert sup.e_stop_field() == EStop.MANUAL
-    sup.request_resume()
+    assert sup.request_resume() is None
     assert sup.update(6, HEALTHY, True) is Mode.AUTO and sup.may_drive
     assert sup.errors() == [] and sup.e_stop_field() == EStop.NONE
     assert sup.transitions == [(0, Mode.AUTO), (1, Mode.ESTOP), (6, Mode.AUTO)]
@@ -113,7 +114,7 @@ def test_estop_pressed_then_released_needs_a_resume() -> None:
 
 def test_resume_asked_before_an_estop_is_not_kept_for_it() -> None:
     sup = booted()
-    sup.request_resume()
+    assert sup.request_resume() == "the vehicle is in IDLE, not ESTOP"
     sup.update(1, HEALTHY, False)
     sup.update(2, health(estop_pressed=True), False)
     assert sup.update(3, HEALTHY, False) is Mode.ESTOP
@@ -135,12 +136,13 @@ def test_estop_during_boot_returns_to_boot_after_the_resume() -> None:
     assert sup.update(0, pressed_booting, True) is Mode.ESTOP
     assert sup.update(1, pressed_booting, True) is Mode.ESTOP  # the IMU still silent: no stale fault yet
     assert sup.faults == []
-    sup.request_resume()
     released_booting = dataclasses.replace(pressed_booting, estop_pressed=False)
-    assert sup.update(2, released_booting, True) is Mode.BOOT and not sup.may_drive
-    assert sup.update(3, released_booting, True) is Mode.BOOT
-    assert sup.update(4, HEALTHY, True) is Mode.AUTO
-    assert sup.transitions == [(0, Mode.ESTOP), (2, Mode.BOOT), (4, Mode.AUTO)]
+    assert sup.update(2, released_booting, True) is Mode.ESTOP  # released, not yet resumed
+    assert sup.request_resume() is None
+    assert sup.update(3, released_booting, True) is Mode.BOOT and not sup.may_drive
+    assert sup.update(4, released_booting, True) is Mode.BOOT
+    assert sup.update(5, HEALTHY, True) is Mode.AUTO
+    assert sup.transitions == [(0, Mode.ESTOP), (3, Mode.BOOT), (5, Mode.AUTO)]
 
 
 def test_may_drive_only_in_auto() -> None:
@@ -153,8 +155,8 @@ def test_may_drive_only_in_auto() -> None:
     seen[sup.mode] = sup.may_drive
     sup.update(2, health(estop_pressed=True), True)
     seen[sup.mode] = sup.may_drive
-    sup.request_resume()
     sup.update(3, HEALTHY, True)
+    assert sup.request_resume() is None
     sup.update(4, health(drive_faults=(("driveFault", 1, "x"),)), True)
     seen[sup.mode] = sup.may_drive
     assert seen == {Mode.BOOT: False, Mode.IDLE: False, Mode.AUTO: True, Mode.ESTOP: False, Mode.FAULT: False}
