@@ -106,25 +106,34 @@ class SilBench:
                                    LockstepTransport(session, self.ledger), self.clock)
         return AgvRig(serial, channel, firmware, computer, session)
 
-    def _wait_for_routes(self) -> None:
-        """Zenoh propagates subscriptions asynchronously; a message published before the route exists is
-        lost. Probe each direction until Zenoh reports a matching subscriber."""
+    def _route_probes(self, fleet_bound_only: bool = False) -> list[tuple[zenoh.Session, str]]:
         manufacturer = self.scenario.vehicle.manufacturer
         probes: list[tuple[zenoh.Session, str]] = []
         for rig in self.agvs:
             probes.append((rig.session, topic_key(manufacturer, rig.serial, Topic.STATE)))
             probes.append((rig.session, topic_key(manufacturer, rig.serial, Topic.CONNECTION)))
-            probes.append((self._fleet_session, topic_key(manufacturer, rig.serial, Topic.ORDER)))
-        deadline = time.monotonic() + ROUTE_WAIT_S
-        for session, key in probes:
+            if not fleet_bound_only:
+                probes.append((self._fleet_session, topic_key(manufacturer, rig.serial, Topic.ORDER)))
+        return probes
+
+    def _wait_for_routes(self, probes: list[tuple[zenoh.Session, str]] | None = None, matched: bool = True,
+                         wait_s: float = ROUTE_WAIT_S) -> bool:
+        """Zenoh propagates (un)subscriptions asynchronously; a message published before the route exists
+        is lost. Probe each direction until Zenoh reports a matching subscriber (or none, with
+        matched=False). The simulation is not stepped meanwhile, so the wait changes nothing in a run."""
+        deadline = time.monotonic() + wait_s
+        for session, key in probes if probes is not None else self._route_probes():
             publisher = session.declare_publisher(key)
             try:
-                while not _has_subscriber(publisher):
+                while _has_subscriber(publisher) is not matched:
                     if time.monotonic() > deadline:
-                        raise PeerLostError(f"no subscriber for {key} reachable after {ROUTE_WAIT_S} s")
+                        if not matched:
+                            return False  # e.g. an outside observer subscribes to the same keys
+                        raise PeerLostError(f"no subscriber for {key} reachable after {wait_s} s")
                     time.sleep(0.002)
             finally:
                 publisher.undeclare()  # type: ignore[no-untyped-call]  # untyped in zenoh's stub
+        return True
 
     def _schedule(self) -> None:
         add = self.scheduler.add
@@ -143,8 +152,11 @@ class SilBench:
         a daemon restarted after a crash: it knows only what the database holds."""
         self._fleet_transport.undeclare_subscriptions()
         self.fleet.close()
+        # The old subscriptions must be gone at the vehicles before the new ones count as routed.
+        self._wait_for_routes(self._route_probes(fleet_bound_only=True), matched=False, wait_s=2.0)
         self._fleet_transport = LockstepTransport(self._fleet_session, self.ledger)
         self.fleet = FleetManager(self.scenario.layout, TaskStore(self.db_path), self._fleet_transport, self.clock)
+        self._wait_for_routes()
         return self.fleet
 
     # -- running -------------------------------------------------------------------------------------
