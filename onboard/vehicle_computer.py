@@ -120,7 +120,7 @@ class OnboardComputer:
         self._published_events = -1
         self._published_mode: Mode | None = None
         self._published_errors = 0
-        self._route_key: tuple[tuple[str, int], ...] = ()
+        self._route_key: tuple[str, int] | tuple[()] = ()
         self._route_nodes: list[Node] = []
         self._instant_states: dict[str, ActionState] = {}
         self._link_errors: list[Error] = []
@@ -174,7 +174,10 @@ class OnboardComputer:
             self._traverse_reached_nodes(x, y, yaw, speed, now_us)
             if not ex.blocking:
                 route = ex.route_to_next_stop()
-                key = tuple((n.node_id, n.sequence_id) for n in route)
+                # One path per leg: traversing the nodes of the leg shortens the route from the front
+                # and must not re-plan it (that would cut every corner from where the node was seen).
+                # A new stop (a new leg, or a base extended by an order update) plans anew from here.
+                key = (route[-1].node_id, route[-1].sequence_id) if route else ()
                 if key != self._route_key:
                     self._route_key = key
                     self._route_nodes = route

@@ -24,7 +24,7 @@ vehicle:
     max_yaw_rate_rad_s: 1.0
     max_accel_m_s2: 0.5
     max_yaw_accel_rad_s2: 1.0
-    max_jerk_m_s3: 1.0
+    max_jerk_m_s3: 2.0
     max_yaw_jerk_rad_s3: 2.0
   battery:
     capacity_ah: 40.0

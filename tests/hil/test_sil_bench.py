@@ -95,6 +95,9 @@ def test_smoke_run_completes_every_task_without_collision(smoke_run: dict[str, A
         assert agv["mode"] == "IDLE" and agv["errors"] == []
         assert agv["distance_driven_m"] > 3.0
         assert agv["orders_accepted"] == 1
+        # the follower holds the route through its corners and reaches every node inside its range
+        assert agv["max_cross_track_m"] < 0.08
+        assert agv["nodes_passed_outside_deviation"] == 0
         # one SYNC, four RPDOs, eight TPDOs per 5 ms cycle plus sensors and heartbeats
         assert 1800 < agv["can_frames_per_sim_s"] < 2300
 

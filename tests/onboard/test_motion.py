@@ -6,10 +6,13 @@ import numpy as np
 import pytest
 from ruckig import Result, RuckigError
 
-from interfaces.vehicle import load_vehicle
+from interfaces.vehicle import MotionLimits
 from onboard.motion import TwistProfile, jerk_limited_time_s
 
-LIMITS = load_vehicle().limits  # 1 m/s, 0.5 m/s², 1 m/s³; 1 rad/s, 1 rad/s², 2 rad/s³
+# Fixed limits (the MX-1's of the first release): the expectations below are derived from them, so a
+# retune of the vehicle file must not move them.
+LIMITS = MotionLimits(max_speed_m_s=1.0, max_yaw_rate_rad_s=1.0, max_accel_m_s2=0.5, max_yaw_accel_rad_s2=1.0,
+                      max_jerk_m_s3=1.0, max_yaw_jerk_rad_s3=2.0)
 DT_S = 0.01  # the 100 Hz motion group
 TOL = 1e-9
 

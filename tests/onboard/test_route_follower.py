@@ -8,11 +8,14 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
-from interfaces.vehicle import load_vehicle
+from interfaces.vehicle import MotionLimits
 from onboard.motion import TwistProfile
 from onboard.route_follower import FollowerParams, RouteFollower, Waypoint
 
-LIMITS = load_vehicle().limits  # 1 m/s, 1 rad/s
+# Fixed limits (the MX-1's of the first release): the expectations below are derived from them, so a
+# retune of the vehicle file must not move them.
+LIMITS = MotionLimits(max_speed_m_s=1.0, max_yaw_rate_rad_s=1.0, max_accel_m_s2=0.5, max_yaw_accel_rad_s2=1.0,
+                      max_jerk_m_s3=1.0, max_yaw_jerk_rad_s3=2.0)
 NAV_DT_S = 0.05  # the 20 Hz navigation group
 LAG_S = 0.05
 SUBSTEPS = 50  # 1 ms integration inside each navigation period
