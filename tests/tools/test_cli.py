@@ -55,7 +55,7 @@ def test_a_malformed_scenario_exits_2_naming_file_and_field(tmp_path: Path) -> N
 
 
 def test_a_bad_endpoint_is_refused_by_the_parser() -> None:
-    result = agv("fleet", "list", "--connect", "udp/224.0.0.224:7446")
+    result = agv("fleet", "list", "--connect", "udp/127.0.0.1:7446")  # not tcp: refused before any I/O
     assert result.returncode == 2
     assert "expected tcp/<host>:<port>" in result.stderr
 
