@@ -86,6 +86,19 @@ def plot_paths(bench: SilBench, path: Path) -> Path:
     return path
 
 
+def deterministic_part(summary: dict[str, Any]) -> dict[str, Any]:
+    """The summary without the fields measured on the wall clock (the summary names them itself):
+    what must be identical for the same scenario and seed."""
+    out: dict[str, Any] = json.loads(json.dumps(summary))
+    for field in out["wall_clock_fields"]:
+        if field.startswith("agvs.*."):
+            for agv in out["agvs"].values():
+                agv.pop(field.removeprefix("agvs.*."), None)
+        else:
+            out.pop(field, None)
+    return out
+
+
 def summary_table(summary: dict[str, Any]) -> str:
     rows = [
         ("tasks done / total", f"{summary['tasks_done']} / {summary['tasks_total']}"),

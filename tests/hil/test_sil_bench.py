@@ -15,6 +15,7 @@ import pytest
 import zenoh
 
 from fleet_manager.task_store import TaskState
+from hil.report import deterministic_part
 from hil.scenario import SCENARIOS_DIR, load_scenario
 from hil.sil_bench import SilBench
 from interfaces.vda5050 import (
@@ -34,18 +35,6 @@ pytestmark = pytest.mark.slow
 SMOKE = SCENARIOS_DIR / "smoke.yaml"
 REQUIRED_SUMMARY_FIELDS = {"tasks_total", "tasks_done", "collisions", "sim_time_s", "wall_time_s",
                            "real_time_factor", "position_rmse_m", "deadline_overruns"}
-
-
-def deterministic_part(summary: dict[str, Any]) -> dict[str, Any]:
-    """The summary without the fields measured on the wall clock (it names them itself)."""
-    out = json.loads(json.dumps(summary))
-    for field in out["wall_clock_fields"]:
-        if field.startswith("agvs.*."):
-            for agv in out["agvs"].values():
-                agv.pop(field.removeprefix("agvs.*."))
-        else:
-            out.pop(field)
-    return out
 
 
 @pytest.fixture(scope="module")

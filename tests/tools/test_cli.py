@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from hil.report import deterministic_part
 from hil.scenario import LAYOUTS_DIR, SCENARIOS_DIR
 from interfaces.zenoh_transport import free_loopback_endpoint
 
@@ -20,8 +21,9 @@ AGV = [sys.executable, "-m", "tools.cli"]
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def agv(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([*AGV, *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout, check=False)
+def agv(*args: str, timeout: float = 300, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([*AGV, *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout, check=False,
+                          env=None if env is None else {**os.environ, **env})
 
 
 def test_help_lists_the_subcommands() -> None:
@@ -31,10 +33,19 @@ def test_help_lists_the_subcommands() -> None:
 
 
 @pytest.mark.slow
-def test_sil_run_writes_the_run_folder(tmp_path: Path) -> None:
+def test_sil_run_writes_the_run_folder_and_repeats_in_another_process(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    result = agv("sil", "run", str(SCENARIOS_DIR / "smoke.yaml"), "--out", str(out), "--quiet")
+    # Each process hashes strings with its own seed: a result that hung on set or dict order of
+    # strings would differ between these two runs.
+    result = agv("sil", "run", str(SCENARIOS_DIR / "smoke.yaml"), "--out", str(out), "--quiet",
+                 env={"PYTHONHASHSEED": "1"})
     assert result.returncode == 0, result.stdout + result.stderr
+    again = agv("sil", "run", str(SCENARIOS_DIR / "smoke.yaml"), "--out", str(tmp_path / "again"), "--quiet",
+                env={"PYTHONHASHSEED": "2"})
+    assert again.returncode == 0, again.stdout + again.stderr
+    first, second = (json.loads((d / "summary.json").read_text()) for d in (out, tmp_path / "again"))
+    assert deterministic_part(first) == deterministic_part(second)
+    assert (out / "trajectories.csv").read_bytes() == (tmp_path / "again" / "trajectories.csv").read_bytes()
     assert "tasks done / total            2 / 2" in result.stdout
     assert "real-time factor" in result.stdout
     summary = json.loads((out / "summary.json").read_text())
