@@ -80,7 +80,9 @@ class MecanumContactModel:
                          impulse_limits_n_s: Vec4, locked: tuple[bool, ...]) -> list[float]:
         """Impulses J (N s) along each wheel's roller direction, positive pushing the chassis along u_i.
         A locked wheel's speed is taken as zero."""
-        speeds: Vec4 = tuple(0.0 if lk else w for lk, w in zip(locked, wheel_speeds_rad_s, strict=True))  # type: ignore[assignment]
+        w = wheel_speeds_rad_s
+        speeds = (0.0 if locked[0] else w[0], 0.0 if locked[1] else w[1], 0.0 if locked[2] else w[2],
+                  0.0 if locked[3] else w[3])
         slip = self.roller_slip_m_s(speeds, twist_body)
         a, a_inv = self._system(locked)
         j = [sum(a_inv[i][k] * slip[k] for k in range(4)) for i in range(4)]

@@ -113,7 +113,7 @@ class OnboardComputer:
         self._wheel_accel_setpoints = np.zeros(4)
         self._odometry: tuple[float, float, float] | None = None
         self._last_imu_count = 0
-        self._last_tpdo_counts = (0, 0, 0, 0)
+        self._last_tpdo_counts: tuple[int, ...] = ()
         self._online = False
         self._last_state_us: int | None = None
         self._last_visualization_us: int | None = None
@@ -139,7 +139,7 @@ class OnboardComputer:
         counts = tuple(d.tpdo1_count for d in self.master.drives.values())
         if counts != self._last_tpdo_counts and all(c > 0 for c in counts):
             self._odometry = self.kinematics.forward(measured)
-            self._last_tpdo_counts = counts  # type: ignore[assignment]
+            self._last_tpdo_counts = counts
         self.supervisor.update(now_us, self._health(now_us), self.executor.active)
         dt_s = rates.RATES["wheel_loop"].period_us / 1e6
         if self.master.operational and self.supervisor.mode is not Mode.FAULT:
