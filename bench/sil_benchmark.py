@@ -111,18 +111,18 @@ def markdown(results: list[dict[str, Any]], buses: dict[str, float], command: st
         f"| lockstep steps per simulated second | {best['lockstep_steps_per_sim_s']:.0f} (1 ms tick) |",
         f"| position RMSE (EKF vs ground truth) | {best['position_rmse_m'] * 100:.2f} cm |",
         "",
-        f"Wall time per lockstep node ({best['agvs']} AGVs), per simulated second and per lockstep step "
-        "(the 1 ms tick at which the bench advances):",
+        f"Wall time per lockstep step (the {1000 / best['lockstep_steps_per_sim_s']:.0f} ms tick at which the bench "
+        f"advances), by node, {best['agvs']} AGVs:",
         "",
-        "| node | ms per sim s | µs per lockstep step | share |",
-        "| --- | ---: | ---: | ---: |",
+        "| node | µs per lockstep step | share |",
+        "| --- | ---: | ---: |",
     ]
     total = sum(best["wall_ms_per_sim_s"].values())
     steps = best["lockstep_steps_per_sim_s"]
     for group, label in GROUPS.items():
         ms = best["wall_ms_per_sim_s"].get(group, 0.0)
-        lines.append(f"| {label} | {ms:.1f} | {ms * 1000 / steps:.1f} | {ms / total * 100:.0f} % |")
-    lines += [f"| **total** | **{total:.1f}** | **{total * 1000 / steps:.1f}** | |", "",
+        lines.append(f"| {label} | {ms * 1000 / steps:.1f} | {ms / total * 100:.0f} % |")
+    lines += [f"| **total** | **{total * 1000 / steps:.1f}** | |", "",
               "Onboard rate groups, mean execution time per call (µs):", "",
               "| group | µs per call |", "| --- | ---: |"]
     for group, us in best["onboard_us_per_call"].items():

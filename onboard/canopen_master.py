@@ -14,6 +14,7 @@ import struct
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
+from functools import partial
 
 import numpy as np
 
@@ -234,8 +235,10 @@ class CanopenMaster:
             self.sdo.write(nid, 0x1017, 0, cfg.heartbeat_period_ms, 2, fail)
             self.sdo.write(nid, 0x6060, 0, MODE_CYCLIC_SYNC_TORQUE, 1, fail, signed=True)
             self.sdo.write(nid, 0x6072, 0, cfg.max_torque_permille, 2, fail)
-            self.sdo.read(nid, 0x6076, 0, self._on_rated_torque(d))
-            self.sdo.read(nid, 0x608F, 1, self._on_resolution(d))
+            self.sdo.read(nid, 0x6076, 0, self._read_positive(d, 0x6076, 0, "rated torque",
+                                                               partial(self._set_rated_torque, d)))
+            self.sdo.read(nid, 0x608F, 1, self._read_positive(d, 0x608F, 1, "encoder resolution",
+                                                               partial(self._set_resolution, d)))
 
     def _sdo_failure(self, node_id: int) -> Callable[[bytes | None, str | None], None]:
         def done(_data: bytes | None, error: str | None) -> None:
@@ -243,34 +246,29 @@ class CanopenMaster:
                 self._fault("sdoFailed", node_id, error, self._phase_since_us)
         return done
 
-    def _on_rated_torque(self, d: DriveStatus) -> Callable[[bytes | None, str | None], None]:
+    def _read_positive(self, d: DriveStatus, index: int, subindex: int, name: str,
+                       apply: Callable[[int], None]) -> Callable[[bytes | None, str | None], None]:
+        """An SDO read whose value the master scales with: zero would stall or break it, so it faults."""
+        label = f"0x{index:04X}" + (f":{subindex}" if subindex else "")
+
         def done(data: bytes | None, error: str | None) -> None:
             if error is not None or data is None:
                 self._fault("sdoFailed", d.node_id, error or "empty answer", self._phase_since_us)
                 return
-            rated_mnm = int.from_bytes(data, "little")
-            if rated_mnm <= 0:
-                # No torque could ever be commanded (send_cycle divides by it): refuse to go on.
-                self._fault("sdoFailed", d.node_id, f"drive {d.node_id} reports rated torque 0x6076 = 0",
+            value = int.from_bytes(data, "little")
+            if value <= 0:
+                self._fault("sdoFailed", d.node_id, f"drive {d.node_id} reports {name} {label} = {value}",
                             self._phase_since_us)
                 return
-            d.rated_torque_nm = rated_mnm / 1000.0
+            apply(value)
         return done
 
-    def _on_resolution(self, d: DriveStatus) -> Callable[[bytes | None, str | None], None]:
-        def done(data: bytes | None, error: str | None) -> None:
-            if error is not None or data is None:
-                self._fault("sdoFailed", d.node_id, error or "empty answer", self._phase_since_us)
-                return
-            d.counts_per_rev = int.from_bytes(data, "little")
-            if d.counts_per_rev <= 0:
-                # Without a resolution the drive never counts as configured and the master would wait
-                # in CONFIGURING forever (no heartbeat watch there yet): fail the configuration instead.
-                self._fault("sdoFailed", d.node_id, f"drive {d.node_id} reports encoder resolution 0x608F:1 = 0",
-                            self._phase_since_us)
-                return
-            d.configured = d.rated_torque_nm is not None
-        return done
+    def _set_rated_torque(self, d: DriveStatus, rated_mnm: int) -> None:
+        d.rated_torque_nm = rated_mnm / 1000.0
+
+    def _set_resolution(self, d: DriveStatus, counts: int) -> None:
+        d.counts_per_rev = counts
+        d.configured = d.rated_torque_nm is not None  # read in this order from the same node's queue
 
     # -- cyclic output -----------------------------------------------------------------------------
     def send_cycle(self, torques_nm: np.ndarray) -> None:
