@@ -7,6 +7,7 @@ speed drives that wheel's contact point forward.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -74,6 +75,40 @@ class BatterySpec:
 
 
 @dataclass(frozen=True)
+class ScannerSpec:
+    """The safety laser scanner: a planar fan of beams, its origin in the body frame."""
+
+    beam_count: int = 24
+    field_of_view_deg: float = 350.0  # centred on body x; the 10 degree gap faces backwards
+    range_min_m: float = 0.05
+    range_max_m: float = 10.0
+    rate_hz: float = 10.0
+    range_noise_m: float = 0.02  # 1 sigma, per beam and scan
+    mount_x_m: float = 0.0
+    mount_y_m: float = 0.0
+    mount_height_m: float = 0.2  # above the floor: low enough to see another carrier's chassis
+
+    def beam_angles_rad(self) -> tuple[float, ...]:
+        """Beam directions in the body frame, first to last counter-clockwise, evenly spaced with
+        the first and last beam at the edges of the field of view."""
+        fov = math.radians(self.field_of_view_deg)
+        n = self.beam_count
+        return tuple(-fov / 2 + fov * i / (n - 1) for i in range(n)) if n > 1 else (0.0,)
+
+
+@dataclass(frozen=True)
+class MarkerReaderSpec:
+    """The downward camera that reads the floor codes at graph nodes (Kiva-style)."""
+
+    read_radius_m: float = 0.05  # the code is decoded when its centre is this close to the camera axis
+    rate_hz: float = 50.0
+    offset_noise_m: float = 0.002  # 1 sigma, per axis
+    angle_noise_rad: float = 0.005
+    mount_x_m: float = 0.0
+    mount_y_m: float = 0.0
+
+
+@dataclass(frozen=True)
 class VehicleSpec:
     manufacturer: str
     series_name: str
@@ -82,6 +117,8 @@ class VehicleSpec:
     drive: DriveSpec
     limits: MotionLimits
     battery: BatterySpec
+    scanner: ScannerSpec
+    marker_reader: MarkerReaderSpec
     source: str  # the file it came from, for error messages and the run record
 
 
@@ -92,7 +129,7 @@ def load_vehicle(path: Path = DEFAULT_VEHICLE_FILE) -> VehicleSpec:
 
 
 def vehicle_from_fields(v: Fields) -> VehicleSpec:
-    v.reject_unknown({"manufacturer", "series_name", "chassis", "wheels", "drive", "limits", "battery"})
+    v.reject_unknown({"manufacturer", "series_name", "chassis", "wheels", "drive", "limits", "battery", "sensors"})
     c = v.mapping("chassis")
     c.reject_unknown({"length_m", "width_m", "height_m", "mass_kg"})
     w = v.mapping("wheels")
@@ -112,6 +149,8 @@ def vehicle_from_fields(v: Fields) -> VehicleSpec:
         {"capacity_ah", "nominal_voltage_v", "full_voltage_v", "empty_voltage_v", "internal_resistance_ohm",
          "idle_power_w", "drive_efficiency"}
     )
+    sensors = v.mapping("sensors", {})
+    sensors.reject_unknown({"scanner", "marker_reader"})
     spec = VehicleSpec(
         manufacturer=v.string("manufacturer"),
         series_name=v.string("series_name"),
@@ -152,6 +191,8 @@ def vehicle_from_fields(v: Fields) -> VehicleSpec:
             idle_power_w=b.number("idle_power_w", min_value=0.0),
             drive_efficiency=b.number("drive_efficiency", min_value=0.05, max_value=1.0),
         ),
+        scanner=_scanner(sensors.mapping("scanner", {})),
+        marker_reader=_marker_reader(sensors.mapping("marker_reader", {})),
         source=v.source,
     )
     if spec.wheels.half_wheelbase_m * 2 > spec.chassis.length_m:
@@ -161,3 +202,36 @@ def vehicle_from_fields(v: Fields) -> VehicleSpec:
         raise b.error("empty_voltage_v", f"below full_voltage_v ({spec.battery.full_voltage_v})",
                       spec.battery.empty_voltage_v)
     return spec
+
+
+def _scanner(f: Fields) -> ScannerSpec:
+    f.reject_unknown({"beam_count", "field_of_view_deg", "range_min_m", "range_max_m", "rate_hz", "range_noise_m",
+                      "mount_x_m", "mount_y_m", "mount_height_m"})
+    d = ScannerSpec()
+    spec = ScannerSpec(
+        beam_count=f.integer("beam_count", d.beam_count, min_value=1, max_value=64),
+        field_of_view_deg=f.number("field_of_view_deg", d.field_of_view_deg, min_value=1.0, max_value=360.0),
+        range_min_m=f.number("range_min_m", d.range_min_m, min_value=0.0),
+        range_max_m=f.positive("range_max_m", d.range_max_m),
+        rate_hz=f.number("rate_hz", d.rate_hz, min_value=1.0, max_value=100.0),
+        range_noise_m=f.number("range_noise_m", d.range_noise_m, min_value=0.0),
+        mount_x_m=f.number("mount_x_m", d.mount_x_m),
+        mount_y_m=f.number("mount_y_m", d.mount_y_m),
+        mount_height_m=f.positive("mount_height_m", d.mount_height_m),
+    )
+    if spec.range_min_m >= spec.range_max_m:
+        raise f.error("range_min_m", f"below range_max_m ({spec.range_max_m})", spec.range_min_m)
+    return spec
+
+
+def _marker_reader(f: Fields) -> MarkerReaderSpec:
+    f.reject_unknown({"read_radius_m", "rate_hz", "offset_noise_m", "angle_noise_rad", "mount_x_m", "mount_y_m"})
+    d = MarkerReaderSpec()
+    return MarkerReaderSpec(
+        read_radius_m=f.positive("read_radius_m", d.read_radius_m),
+        rate_hz=f.number("rate_hz", d.rate_hz, min_value=1.0, max_value=1000.0),
+        offset_noise_m=f.number("offset_noise_m", d.offset_noise_m, min_value=0.0),
+        angle_noise_rad=f.number("angle_noise_rad", d.angle_noise_rad, min_value=0.0),
+        mount_x_m=f.number("mount_x_m", d.mount_x_m),
+        mount_y_m=f.number("mount_y_m", d.mount_y_m),
+    )

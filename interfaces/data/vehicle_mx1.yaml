@@ -34,3 +34,17 @@ vehicle:
     internal_resistance_ohm: 0.05
     idle_power_w: 60.0
     drive_efficiency: 0.85
+  sensors:
+    scanner:                   # safety laser scanner at the chassis centre, 0.2 m above the floor
+      beam_count: 24
+      field_of_view_deg: 350.0
+      range_min_m: 0.05
+      range_max_m: 10.0
+      rate_hz: 10.0
+      range_noise_m: 0.02
+      mount_height_m: 0.2
+    marker_reader:             # downward camera reading the floor codes at graph nodes
+      read_radius_m: 0.05
+      rate_hz: 50.0
+      offset_noise_m: 0.002
+      angle_noise_rad: 0.005
