@@ -2,6 +2,8 @@
 
 Each node subscribes the COB-IDs it listens to; `step` delivers every queued frame in arrival order,
 then lets each node run its timers. Frames nobody listens to are counted (a real node ignores them).
+A bench can mute identifiers (`mute`): a node whose transceiver died keeps running but nothing it
+sends reaches the wire.
 """
 
 from __future__ import annotations
@@ -33,6 +35,8 @@ class DeviceBus:
         self.nodes: list[FirmwareNode] = []
         self.frames_received = 0
         self.frames_unhandled = 0
+        self.muted_ids: frozenset[int] = frozenset()
+        self.frames_muted = 0
 
     def add(self, node: FirmwareNode) -> None:
         self.nodes.append(node)
@@ -41,7 +45,16 @@ class DeviceBus:
     def subscribe(self, cob_id: int, handler: FrameHandler) -> None:
         self._handlers.setdefault(cob_id, []).append(handler)
 
+    def mute(self, cob_ids: frozenset[int]) -> None:
+        self.muted_ids = self.muted_ids | cob_ids
+
+    def unmute(self, cob_ids: frozenset[int]) -> None:
+        self.muted_ids = self.muted_ids - cob_ids
+
     def send(self, cob_id: int, data: bytes) -> None:
+        if cob_id in self.muted_ids:
+            self.frames_muted += 1
+            return
         self._bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False, check=False))
 
     def close(self) -> None:

@@ -13,7 +13,13 @@ from dataclasses import dataclass
 from fleet_manager.config import FleetConfig, load_fleet_config
 from fleet_manager.dispatcher import DISPATCHERS
 from fleet_manager.graph import RoadGraph
-from fleet_manager.order_builder import build_cancel_order, build_order, drop_action_id, pick_action_id
+from fleet_manager.order_builder import (
+    build_cancel_order,
+    build_instant_action,
+    build_order,
+    drop_action_id,
+    pick_action_id,
+)
 from fleet_manager.task_store import TaskRecord, TaskState, TaskStore
 from fleet_manager.traffic import ReservationConflictError, ReservationTable
 from fleet_manager.vehicle_tracker import VehicleTracker, VehicleView
@@ -44,6 +50,7 @@ STAT_KEYS = (
     "tasks_failed",
     "requeued",
     "cancels_sent",
+    "instant_actions_sent",
     "malformed_messages",
     "ignored_messages",
     "reservation_conflicts",
@@ -124,6 +131,21 @@ class FleetManager:
         task = self.store.add(from_node, to_node, self.clock.now_us(), task_id)
         log.info("task %s submitted: %s -> %s", task.task_id, from_node, to_node)
         return task
+
+    def send_instant_action(self, serial_number: str, action_type: str) -> str:
+        """An operator's instant action (e.g. `resume` after an e-stop) to a known vehicle; returns its
+        action id. The vehicle's state reports whether it was done."""
+        view = next((v for v in self.tracker.vehicles() if v.serial_number == serial_number), None)
+        if view is None:
+            raise ValueError(f"vehicle {serial_number!r} has never reported to this fleet manager")
+        header_id = self._next_header_id(serial_number, Topic.INSTANT_ACTIONS)
+        action_id = f"operator-{action_type}-{header_id}"
+        message = build_instant_action(header_id, iso_timestamp(self.clock.utc()), view.manufacturer, serial_number,
+                                       action_type, action_id)
+        self._outlet(topic_key(view.manufacturer, serial_number, Topic.INSTANT_ACTIONS)).put(encode(message))
+        self.stats["instant_actions_sent"] += 1
+        log.info("instant action %s sent to vehicle %s", action_type, serial_number)
+        return action_id
 
     def step(self) -> None:
         now_us = self.clock.now_us()

@@ -142,6 +142,20 @@ def build_order(
     )
 
 
+def build_instant_action(
+    header_id: int, timestamp: str, manufacturer: str, serial_number: str, action_type: str, action_id: str
+) -> InstantActions:
+    """One instant action without parameters, e.g. an operator's `resume` after an e-stop."""
+    return InstantActions(
+        header_id=header_id,
+        timestamp=timestamp,
+        version=PROTOCOL_VERSION,
+        manufacturer=manufacturer,
+        serial_number=serial_number,
+        actions=[Action(action_type, action_id, BlockingType.HARD.value)],
+    )
+
+
 def build_cancel_order(
     header_id: int, timestamp: str, manufacturer: str, serial_number: str, order_id: str
 ) -> InstantActions:

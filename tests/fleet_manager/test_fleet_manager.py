@@ -336,3 +336,16 @@ def test_pending_task_on_a_node_missing_from_the_layout_fails(bench: Bench) -> N
     task = _task(manager, "T0001")
     assert task.state is TaskState.FAILED
     assert task.last_error is not None and "Z9" in task.last_error
+
+
+def test_operator_instant_action_reaches_the_vehicle_as_valid_vda5050(bench: Bench) -> None:
+    peer = bench.add_peer("agv1", "A1")
+    manager = bench.start_manager()
+    with pytest.raises(ValueError, match="never reported"):
+        manager.send_instant_action("agv9", "resume")
+    bench.run_until(manager, lambda: _idle(manager, "agv1"))
+    action_id = manager.send_instant_action("agv1", "resume")
+    bench.run_until(manager, lambda: len(peer.instant_actions) == 1)
+    (action,) = peer.instant_actions[0].actions
+    assert (action.action_type, action.action_id) == ("resume", action_id)
+    assert manager.stats["instant_actions_sent"] == 1
