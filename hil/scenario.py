@@ -9,7 +9,12 @@
       agvs:
         - {serial: agv1, start_node: P1}
       tasks:
-        - {from: A2, to: C4, release_s: 0}
+        - {from: A2, to: C4, release_s: 0, payload_kg: 40}
+      pedestrians: {count: 5}          # optional: walkers under the social force model
+      can: {bitrate_kbit_s: 1000}      # optional: each AGV's bus, 500 or 1000 kbit/s
+      sensors: {scanner_range_noise_m: 0.02}   # optional: overrides of the vehicle file's sensor noise
+      faults:                          # optional: see hil/faults.py for the catalogue
+        - {at_s: 30, agv: agv1, fault: estop, duration_s: 5}
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from hil.faults import FaultSpec, parse_faults
 from interfaces.config_loading import ConfigError, Fields, load_yaml_file
 from interfaces.layout import Layout, load_layout
 from interfaces.vehicle import DEFAULT_VEHICLE_FILE, VehicleSpec, load_vehicle
@@ -25,6 +31,9 @@ PACKAGE_DIR = Path(__file__).resolve().parent
 LAYOUTS_DIR = PACKAGE_DIR / "layouts"
 SCENARIOS_DIR = PACKAGE_DIR / "scenarios"
 DEFAULT_SCENARIO = SCENARIOS_DIR / "default.yaml"
+CAN_BITRATES_KBIT_S = (500, 1000)
+DEFAULT_PAYLOAD_KG = 40.0  # a full tote rack
+MAX_PEDESTRIANS = 50
 
 
 @dataclass(frozen=True)
@@ -38,6 +47,7 @@ class TaskSpec:
     from_node: str
     to_node: str
     release_s: float
+    payload_kg: float = DEFAULT_PAYLOAD_KG
 
 
 @dataclass(frozen=True)
@@ -52,6 +62,10 @@ class Scenario:
     agvs: tuple[AgvPlacement, ...]
     tasks: tuple[TaskSpec, ...]
     text: str  # the file as read, written into the run folder
+    pedestrians: int = 0
+    can_bitrate_bit_s: int = 1_000_000
+    scanner_range_noise_m: float | None = None  # None: the vehicle file's
+    faults: tuple[FaultSpec, ...] = ()
 
 
 def _resolve(value: str, base: Path, library: Path) -> Path:
@@ -68,7 +82,8 @@ def load_scenario(path: Path = DEFAULT_SCENARIO) -> Scenario:
 
 
 def scenario_from_fields(f: Fields, path: Path) -> Scenario:
-    f.reject_unknown({"name", "layout", "vehicle", "seed", "time_limit_s", "zenoh_latency_ms", "agvs", "tasks"})
+    f.reject_unknown({"name", "layout", "vehicle", "seed", "time_limit_s", "zenoh_latency_ms", "agvs", "tasks",
+                      "pedestrians", "can", "sensors", "faults"})
     layout_path = _resolve(f.string("layout"), path.parent, LAYOUTS_DIR)
     if not layout_path.is_file():
         raise f.error("layout", "a layout name in hil/layouts/ or a path to a layout file", str(layout_path))
@@ -98,19 +113,32 @@ def scenario_from_fields(f: Fields, path: Path) -> Scenario:
 
     tasks: list[TaskSpec] = []
     for t in f.mappings("tasks", default=[]):
-        t.reject_unknown({"from", "to", "release_s"})
+        t.reject_unknown({"from", "to", "release_s", "payload_kg"})
         src, dst = t.string("from"), t.string("to")
         for key, node in (("from", src), ("to", dst)):
             if node not in layout.nodes:
                 raise t.error(key, f"a node of layout {layout.name}", node)
         if src == dst:
             raise t.error("to", "a node other than 'from'", dst)
-        tasks.append(TaskSpec(src, dst, t.number("release_s", 0.0, min_value=0.0)))
+        tasks.append(TaskSpec(src, dst, t.number("release_s", 0.0, min_value=0.0),
+                              t.number("payload_kg", DEFAULT_PAYLOAD_KG, min_value=0.0, max_value=2000.0)))
 
     time_limit = f.positive("time_limit_s")
     latency_ms = f.number("zenoh_latency_ms", 5.0, min_value=0.001, max_value=1000.0)
     if abs(latency_ms * 1000 - round(latency_ms * 1000)) > 1e-6:
         raise f.error("zenoh_latency_ms", "a whole number of microseconds", latency_ms)
+    crowd = f.mapping("pedestrians", {})
+    crowd.reject_unknown({"count"})
+    can_bus = f.mapping("can", {})
+    can_bus.reject_unknown({"bitrate_kbit_s"})
+    bitrate_kbit_s = can_bus.integer("bitrate_kbit_s", 1000)
+    if bitrate_kbit_s not in CAN_BITRATES_KBIT_S:
+        raise can_bus.error("bitrate_kbit_s", f"one of {list(CAN_BITRATES_KBIT_S)}", bitrate_kbit_s)
+    sensors = f.mapping("sensors", {})
+    sensors.reject_unknown({"scanner_range_noise_m"})
+    scanner_noise = (sensors.number("scanner_range_noise_m", min_value=0.0, max_value=1.0)
+                     if sensors.has("scanner_range_noise_m") else None)
+    faults = parse_faults(f, tuple(a.serial_number for a in agvs), time_limit)
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:  # already read once by load_yaml_file; this only guards a race
@@ -119,4 +147,6 @@ def scenario_from_fields(f: Fields, path: Path) -> Scenario:
         name=f.string("name"), source=path, layout=layout, vehicle=vehicle,
         seed=f.integer("seed", 0, min_value=0, max_value=2**32 - 1), time_limit_s=time_limit,
         zenoh_latency_us=round(latency_ms * 1000), agvs=tuple(agvs), tasks=tuple(tasks), text=text,
+        pedestrians=crowd.integer("count", 0, min_value=0, max_value=MAX_PEDESTRIANS),
+        can_bitrate_bit_s=bitrate_kbit_s * 1000, scanner_range_noise_m=scanner_noise, faults=faults,
     )
