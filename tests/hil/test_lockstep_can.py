@@ -4,13 +4,17 @@ from __future__ import annotations
 
 import importlib.metadata
 import itertools
+import json
 import threading
 import time
 from collections.abc import Callable, Iterator
+from typing import Any
 
 import can
+import numpy as np
 import pytest
 
+from hil.can_bus_model import frame_bits
 from hil.lockstep_can import LockstepCanBus, LockstepCanChannel
 
 _names = itertools.count()
@@ -228,3 +232,186 @@ def test_an_endpoint_opened_before_the_bench_clock_gets_it_later() -> None:
         a.shutdown()
         b.shutdown()
         LockstepCanChannel.remove(name)
+
+
+# -- a timed channel (hil/can_bus_model.py) ------------------------------------------------------------
+
+class MicrosecondClock:
+    def __init__(self) -> None:
+        self.now_us_value = 0
+
+    def now_us(self) -> int:
+        return self.now_us_value
+
+    def now_s(self) -> float:
+        return self.now_us_value / 1e6
+
+
+@pytest.fixture
+def timed() -> Iterator[tuple[MicrosecondClock, Callable[..., LockstepCanBus]]]:
+    """Endpoints on one channel timed at 1 Mbit/s (one bit = 1 us) on a microsecond clock."""
+    clock = MicrosecondClock()
+    name = f"test-lockstep-timed-{next(_names)}"
+    LockstepCanChannel.get(name, clock.now_s, time_us_source=clock.now_us, bitrate_bit_s=1_000_000)
+    buses: list[can.BusABC] = []
+
+    def _open(**kwargs: Any) -> LockstepCanBus:
+        bus = can.Bus(interface="agv_lockstep", channel=name, **kwargs)
+        buses.append(bus)
+        assert isinstance(bus, LockstepCanBus)
+        return bus
+
+    yield clock, _open
+    for bus in buses:
+        bus.shutdown()
+    LockstepCanChannel.remove(name)
+
+
+def test_a_timed_frame_is_not_visible_before_its_arrival_and_is_stamped_with_it(
+        timed: tuple[MicrosecondClock, Callable[..., LockstepCanBus]]) -> None:
+    clock, open_bus = timed
+    a, b = open_bus(), open_bus()
+    assert a.wire.timing is not None
+    bits = frame_bits(0x181, b"\x01\x02\x03")
+    clock.now_us_value = 2_000
+    a.send(_msg(0x181, b"\x01\x02\x03"))
+    assert b.recv(0) is None  # queued at 2000 us: on the wire only after this instant
+    clock.now_us_value = 2_000 + bits - 1
+    assert b.recv(0) is None
+    clock.now_us_value = 2_000 + bits
+    frame = b.recv(0)
+    assert frame is not None and bytes(frame.data) == b"\x01\x02\x03"
+    assert frame.timestamp == pytest.approx((2_000 + bits) / 1e6, abs=1e-12)
+    assert b.recv(0) is None and _drain(a) == []
+
+
+def test_timed_arbitration_through_python_can(timed: tuple[MicrosecondClock, Callable[..., LockstepCanBus]]) -> None:
+    clock, open_bus = timed
+    master, drives, listener = open_bus(), open_bus(), open_bus(receive_own_messages=True)
+    clock.now_us_value = 5_000
+    drives.send(_msg(0x701, b"\x05"))
+    master.send(_msg(0x201, b"\x0f\x00\x00\x00"))
+    master.send(_msg(0x080))
+    listener.send(_msg(0x7E5, b"\x01"))
+    clock.now_us_value = 6_000
+    frames = _drain(listener)
+    assert [m.arbitration_id for m in frames] == [0x080, 0x201, 0x701, 0x7E5]  # own frame too, at its arrival
+    ends = np.cumsum([frame_bits(0x080), frame_bits(0x201, b"\x0f\x00\x00\x00"), frame_bits(0x701, b"\x05"),
+                      frame_bits(0x7E5, b"\x01")])
+    assert [round(m.timestamp * 1e6) for m in frames] == [5_000 + int(e) for e in ends]
+    assert [m.arbitration_id for m in _drain(drives)] == [0x080, 0x201, 0x7E5]
+
+
+def test_a_fifo_endpoint_keeps_its_send_order(timed: tuple[MicrosecondClock, Callable[..., LockstepCanBus]]) -> None:
+    _, open_bus = timed
+    master, drive = open_bus(tx_order="fifo"), open_bus()
+    master.send(_msg(0x201, bytes(4)))
+    master.send(_msg(0x080))
+    drive.send(_msg(0x181, bytes(8)))
+    drive.send(_msg(0x182, bytes(8)))
+    assert master.wire.timing is not None
+    master.wire.timing.advance(1_000)
+    assert [m.arbitration_id for m in _drain(drive)] == [0x201, 0x080]
+    assert [m.arbitration_id for m in _drain(master)] == [0x181, 0x182]
+
+
+def test_timed_filters_and_recv_without_timeout(timed: tuple[MicrosecondClock, Callable[..., LockstepCanBus]]) -> None:
+    clock, open_bus = timed
+    a = open_bus()
+    b = open_bus(can_filters=[{"can_id": 0x180, "can_mask": 0x780}])
+    for cob_id in (0x701, 0x181, 0x081, 0x182):
+        a.send(_msg(cob_id))
+    start = time.perf_counter()
+    assert b.recv() is None  # nothing has arrived yet, and recv does not wait for it
+    assert time.perf_counter() - start < 0.1
+    clock.now_us_value = 1_000
+    assert [m.arbitration_id for m in _drain(b)] == [0x181, 0x182]
+
+
+def test_bus_report_and_fault_injection_on_the_channel(
+        timed: tuple[MicrosecondClock, Callable[..., LockstepCanBus]]) -> None:
+    clock, open_bus = timed
+    a, b = open_bus(), open_bus()
+    wire = a.wire
+    wire.lose_next(1, arbitration_id=0x182)
+    wire.inject_error_frames(1, arbitration_id=0x181)
+    wire.lose_between(50_000, 60_000)
+    wire.error_frames_between(70_000, 70_001)
+    wire.set_loss_rate(0.0)  # the channel's own generator; 0 draws nothing
+    wire.set_error_rate(0.0, np.random.default_rng(1))
+    for t_us in range(0, 100_000, 5_000):
+        clock.now_us_value = t_us
+        a.send(_msg(0x080))
+        a.send(_msg(0x181, bytes(8)))
+        a.send(_msg(0x182, bytes(8)))
+    clock.now_us_value = 100_000
+    received = _drain(b)
+    report = wire.bus_report()
+    json.dumps(report)
+    assert report["bitrate_bit_s"] == 1_000_000
+    assert report["frames"] == 60 and report["frames_delivered"] == len(received)
+    assert report["lost"] == 1 + 6  # one 0x182 by count; SYNC, 0x181, 0x182 at 50 and 55 ms in the window
+    assert report["error_frames"] == 2 and report["retransmissions"] == 2
+    assert set(report["per_id"]) == {"0x080", "0x181", "0x182"}
+    assert report["per_id"]["0x080"]["count"] == 18
+    assert 0 < report["load_percent"] <= report["peak_load_percent"] < 100  # one 100 ms window: equal
+    assert report == wire.bus_report()  # reporting settles the bus but changes nothing
+
+
+def test_an_instant_channel_reports_frames_and_refuses_fault_injection(
+        open_bus: Callable[..., LockstepCanBus]) -> None:
+    a, _ = open_bus(), open_bus()
+    a.send(_msg(0x1))
+    assert a.wire.timing is None
+    assert a.wire.bus_report() == {"bitrate_bit_s": None, "frames": 1}
+    with pytest.raises(RuntimeError, match="instantly"):
+        a.wire.lose_next()
+
+
+def test_a_bitrate_given_later_times_an_existing_channel() -> None:
+    name = "test-lockstep-late-bitrate"
+    clock = MicrosecondClock()
+    a = can.Bus(interface="agv_lockstep", channel=name, tx_order="fifo")
+    b = can.Bus(interface="agv_lockstep", channel=name)
+    try:
+        channel = LockstepCanChannel.get(name, clock.now_s, time_us_source=clock.now_us, bitrate_bit_s=500_000)
+        assert channel.timing is not None and channel.timing.bitrate_bit_s == 500_000
+        a.send(_msg(0x300, b"\x01"))
+        a.send(_msg(0x100))
+        clock.now_us_value = 10_000
+        frames = _drain(b)
+        assert [m.arbitration_id for m in frames] == [0x300, 0x100]  # a's FIFO order survived
+        assert frames[0].timestamp == pytest.approx(frame_bits(0x300, b"\x01") * 2e-6)
+        assert LockstepCanChannel.get(name, bitrate_bit_s=500_000).timing is channel.timing  # unchanged
+        a.send(_msg(0x5))
+        with pytest.raises(RuntimeError, match="still on the bus"):
+            LockstepCanChannel.get(name, bitrate_bit_s=1_000_000)
+    finally:
+        a.shutdown()
+        b.shutdown()
+        LockstepCanChannel.remove(name)
+
+
+def test_random_loss_on_a_channel_repeats_without_a_generator() -> None:
+    def lost_ids() -> list[int]:
+        name = f"test-lockstep-loss-{next(_names)}"
+        clock = MicrosecondClock()
+        LockstepCanChannel.get(name, clock.now_s, time_us_source=clock.now_us, bitrate_bit_s=1_000_000)
+        a, b = can.Bus(interface="agv_lockstep", channel=name), can.Bus(interface="agv_lockstep", channel=name)
+        try:
+            assert isinstance(a, LockstepCanBus)
+            a.wire.set_loss_rate(0.3)
+            for i in range(200):
+                clock.now_us_value = i * 500
+                a.send(_msg(0x100 + i))
+            clock.now_us_value = 200_000
+            got = {m.arbitration_id for m in _drain(b)}
+            return [0x100 + i for i in range(200) if 0x100 + i not in got]
+        finally:
+            a.shutdown()
+            b.shutdown()
+            LockstepCanChannel.remove(name)
+
+    lost = lost_ids()
+    assert 30 < len(lost) < 90
+    assert lost_ids() == lost
