@@ -1,6 +1,7 @@
 """`agv`: the one command line of agv-stack.
 
     agv sil run [SCENARIO] [--seed N] [--out DIR] [--zenoh-listen ENDPOINT]
+    agv layout render LAYOUT [--out PNG]
     agv fleet serve --config FILE
     agv fleet submit --from NODE --to NODE [--connect ENDPOINT]
     agv fleet list | status [--connect ENDPOINT]
@@ -43,6 +44,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--zenoh-listen", type=_endpoint, action="append", default=[], metavar="ENDPOINT",
                      help="also listen here (tcp/127.0.0.1:PORT) so an observer can join the run's Zenoh traffic")
     run.add_argument("--quiet", action="store_true", help="no progress lines")
+
+    layout = commands.add_parser("layout", help="warehouse layout files").add_subparsers(dest="layout_command",
+                                                                                         required=True)
+    render = layout.add_parser("render", help="draw a layout (floor, obstacles, friction zones, graph, markers)")
+    render.add_argument("layout", help="a layout name in hil/layouts/ (warehouse_a) or a path to a layout file")
+    render.add_argument("--out", type=Path, help="PNG to write (default: <name>.png in the current directory)")
 
     fleet = commands.add_parser("fleet", help="the fleet manager daemon and its clients").add_subparsers(
         dest="fleet_command", required=True)
@@ -87,6 +94,18 @@ def _sil_run(args: argparse.Namespace) -> int:
     return 0 if ok else 1
 
 
+def _layout_render(args: argparse.Namespace) -> int:
+    from hil.layout_map import render_layout
+    from hil.scenario import resolve_layout
+    from interfaces.layout import load_layout
+
+    path = resolve_layout(args.layout)
+    layout = load_layout(path)
+    out = render_layout(layout, args.out or Path(f"{path.stem}.png"))
+    print(f"agv layout render: {layout.name} ({len(layout.nodes)} nodes, {len(layout.edges)} lanes) -> {out}")
+    return 0
+
+
 def _fleet(args: argparse.Namespace) -> int:
     from fleet_manager import daemon
 
@@ -113,6 +132,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "sil":
             return _sil_run(args)
+        if args.command == "layout":
+            return _layout_render(args)
         return _fleet(args)
     except ConfigError as exc:
         print(f"agv: {exc}", file=sys.stderr)

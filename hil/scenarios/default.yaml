@@ -1,18 +1,19 @@
-# The default SIL scenario: two MX-1 carriers serve six transport tasks in the small warehouse.
+# The default SIL scenario: two MX-1 carriers serve six transport tasks in warehouse A (20 x 20 m, six
+# shelving units in three rows of two, a wet patch on the central lane to the staging area).
 scenario:
   name: default
-  layout: small_warehouse
+  layout: warehouse_a
   vehicle: mx1
   seed: 7
   time_limit_s: 600
   zenoh_latency_ms: 5
   agvs:
     - {serial: agv1, start_node: P1}
-    - {serial: agv2, start_node: P2}
+    - {serial: agv2, start_node: P3}
   tasks:
-    - {from: A2, to: C4, release_s: 0}
-    - {from: A4, to: B2, release_s: 0}
-    - {from: C2, to: A4, release_s: 20}
-    - {from: B4, to: C2, release_s: 30}
-    - {from: B2, to: A2, release_s: 45}
-    - {from: C4, to: B4, release_s: 60}
+    - {from: PW1, to: PE2, release_s: 0}
+    - {from: PE0, to: PW2, release_s: 0}
+    - {from: PW3, to: ST, release_s: 20}
+    - {from: PE1, to: PW0, release_s: 30}
+    - {from: ST, to: PE3, release_s: 45}
+    - {from: PW2, to: PE1, release_s: 60}

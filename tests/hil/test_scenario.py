@@ -33,7 +33,7 @@ def test_the_embedded_scenarios_load() -> None:
     default = load_scenario(DEFAULT_SCENARIO)
     assert default.name == "default"
     assert len(default.agvs) >= 2 and len(default.tasks) >= 6
-    assert default.layout.name == "small_warehouse"
+    assert default.layout.name == "warehouse_a"
     for path in SCENARIOS_DIR.glob("*.yaml"):
         assert load_scenario(path).time_limit_s > 0
 
