@@ -4,7 +4,9 @@ What a servo drive on an AGV does, at the level the master can observe: NMT with
 heartbeat, an expedited SDO server over its object dictionary (wheel_drive.eds), the 402 state
 machine, RPDO1 latched on SYNC, TPDO1 on every SYNC, TPDO2 on statusword change and event timer,
 torque and speed limits, encoder quantisation, a quick-stop ramp and a spring-applied brake, EMCY on
-faults, and a SYNC watchdog (a drive whose master falls silent stops by itself).
+faults, and a SYNC watchdog (a drive whose master falls silent stops by itself). The motor behind
+the power stage (drive_motor) lags its torque demand, heats, and trips on over-current and
+over-temperature; a frozen encoder on a turning motor trips the feedback monitor.
 """
 
 from __future__ import annotations
@@ -14,10 +16,12 @@ import struct
 
 from firmware_sim.cia402_state_machine import Cia402StateMachine
 from firmware_sim.device_bus import DeviceBus
+from firmware_sim.drive_motor import AMBIENT_TEMPERATURE_C, DEFAULT_SHORT_DURATION_US, DriveMotor
 from firmware_sim.nmt_slave import NmtSlave
 from firmware_sim.object_store import ObjectStore, SdoAbortError
 from firmware_sim.sdo_server import SdoServer
 from firmware_sim.wheel_port import WheelPort
+from interfaces import rates
 from interfaces.can import layout
 from interfaces.can.canopen_protocol import EmcyCode, NmtState, SdoAbortCode
 from interfaces.can.cia402 import MODE_CYCLIC_SYNC_TORQUE, DriveState, encode_statusword
@@ -29,14 +33,26 @@ QUICK_STOP_DONE_RAD_S = 0.1  # below this the ramp hands over to the holding bra
 _COMMUNICATION_INDICES = range(0x1000, 0x2000)
 _MOVING = (DriveState.OPERATION_ENABLED, DriveState.QUICK_STOP_ACTIVE)
 _APPLICATION_INDICES = range(0x2000, 0x10000)
+_TICK_US = rates.RATES["device_firmware"].period_us  # each tick models the motor over one period
+# Feedback monitor: the back-EMF observer sees the motor turn faster than this while the encoder
+# count has not moved for FEEDBACK_LOSS_US: the encoder signal is lost (a stalled wheel shows no EMF).
+FEEDBACK_LOSS_SPEED_RAD_S = 1.0  # at the wheel: 20 rad/s at the motor, well above the observer's noise
+FEEDBACK_LOSS_US = 20_000
+# Error register 0x1001: bit 0 (generic) with every error, plus the class bit of the code's group.
+_ERROR_CLASS_BITS = {0x2: 0x02, 0x3: 0x04, 0x4: 0x08, 0x8: 0x10}  # current, voltage, temperature, communication
+# Faults after which the bridge switches off at once (no braking ramp): a hardware current trip, and
+# lost feedback (the ramp needs the encoder).
+_HARD_TRIPS = (EmcyCode.OVER_CURRENT, EmcyCode.INCREMENTAL_SENSOR_1)
 
 
 class WheelDriveNode:
-    def __init__(self, node_id: int, spec: DriveSpec, port: WheelPort, boot_delay_us: int = 50_000) -> None:
+    def __init__(self, node_id: int, spec: DriveSpec, port: WheelPort, boot_delay_us: int = 50_000,
+                 ambient_c: float = AMBIENT_TEMPERATURE_C) -> None:
         self.node_id = node_id
         self.name = f"drive{node_id}"
         self.spec = spec
         self.port = port
+        self.motor = DriveMotor(spec, _TICK_US, ambient_c)
         self.store = ObjectStore(layout.drive_object_dictionary(node_id))
         self.store.set_local(0x6076, 0, round(spec.rated_torque_nm * 1000))
         self.store.set_local(0x608F, 1, spec.encoder_counts_per_rev)
@@ -61,6 +77,12 @@ class WheelDriveNode:
         self.fault_code = EmcyCode.NO_ERROR
         self.syncs_seen = 0
         self._now_us = 0
+        # encoder: counts missed during a dropout are lost for good (an incremental encoder)
+        self._lost_counts = 0
+        self._frozen_counts: int | None = None
+        self._dropout_request_us: int | None = None
+        self._dropout_until_us = 0
+        self._feedback_silent_us = 0
 
     # -- wiring ---------------------------------------------------------------------------------
     def attach(self, bus: DeviceBus) -> None:
@@ -86,7 +108,37 @@ class WheelDriveNode:
         self.port.brake_engaged = True
 
     def inject_fault(self, code: EmcyCode) -> None:
+        """An internal fault with this EMCY code; a fault reset clears it."""
         self._enter_fault(code)
+
+    def inject_overcurrent(self, extra_current_a: float | None = None,
+                           duration_us: int = DEFAULT_SHORT_DURATION_US) -> None:
+        """A phase short: the measured current rises by `extra_current_a` (default: twice the peak
+        limit) for `duration_us`; the over-current protection trips after its trip time."""
+        extra = 2.0 * self.spec.peak_current_a if extra_current_a is None else extra_current_a
+        self.motor.inject_short(extra, duration_us)
+
+    def inject_overtemperature(self, winding_c: float | None = None) -> None:
+        """The winding is overheated (default: 5 K above the trip temperature) and cools from there;
+        the fault can be reset once it is 10 K below the trip temperature."""
+        self.motor.inject_overheat(self.spec.max_winding_temperature_c + 5.0 if winding_c is None else winding_c)
+
+    def inject_encoder_dropout(self, duration_us: int) -> None:
+        """The encoder signal is lost for `duration_us` from the next tick: the count freezes, and the
+        pulses missed are lost for good. Turning under power, the drive detects it (EMCY 0x7305)."""
+        self._dropout_request_us = duration_us
+
+    @property
+    def winding_temperature_c(self) -> float:
+        return self.motor.winding_c
+
+    @property
+    def current_a(self) -> float:
+        return self.motor.current_a
+
+    @property
+    def encoder_dropout_active(self) -> bool:
+        return self._frozen_counts is not None
 
     # -- frame handlers -------------------------------------------------------------------------
     def _on_nmt(self, data: bytes, now_us: int) -> None:
@@ -117,7 +169,10 @@ class WheelDriveNode:
             was_fault = self.sm.state is DriveState.FAULT
             self.sm.on_controlword(controlword)
             if was_fault and self.sm.state is not DriveState.FAULT:
-                self._clear_fault()
+                if self._fault_cause_present():
+                    self.sm.state = DriveState.FAULT  # the reset is refused while the cause persists
+                else:
+                    self._clear_fault()
         position = self._position_counts(now_us)
         velocity = 0
         if self._last_sample is not None:
@@ -145,6 +200,8 @@ class WheelDriveNode:
                 self._enter_fault(EmcyCode.CONTROL)  # the master went silent
             elif sm.state is DriveState.OPERATION_ENABLED and nmt.state is not NmtState.OPERATIONAL:
                 self._enter_fault(EmcyCode.CONTROL)  # NMT left operational under load
+        if self._dropout_request_us is not None or self._frozen_counts is not None:
+            self._watch_encoder(now_us)
         self._drive_power_stage()
         self._publish_status(now_us)
 
@@ -153,25 +210,50 @@ class WheelDriveNode:
         state = self.sm.state
         rated = self.spec.rated_torque_nm
         max_nm = rated * self.store[(0x6072, 0)] / 1000.0
+        demand = 0.0
+        energised = True
         if state is DriveState.OPERATION_ENABLED and self.store[(0x6060, 0)] == MODE_CYCLIC_SYNC_TORQUE:
-            torque = max(-max_nm, min(max_nm, rated * self.store[(0x6071, 0)] / 1000.0))
-            if abs(port.speed_rad_s) > self.spec.max_speed_rad_s and torque * port.speed_rad_s > 0:
-                torque = 0.0  # over-speed: the drive refuses to accelerate further
-            port.motor_torque_nm = torque
-            port.brake_engaged = False
+            demand = max(-max_nm, min(max_nm, rated * self.store[(0x6071, 0)] / 1000.0))
+            if abs(port.speed_rad_s) > self.spec.max_speed_rad_s and demand * port.speed_rad_s > 0:
+                demand = 0.0  # over-speed: the drive refuses to accelerate further
         elif state in (DriveState.QUICK_STOP_ACTIVE, DriveState.FAULT_REACTION_ACTIVE):
-            # Quick-stop ramp (option code 2): brake with up to max torque, then hand over to the brake.
-            port.motor_torque_nm = -max(-max_nm, min(max_nm, 4.0 * max_nm * port.speed_rad_s))
-            port.brake_engaged = False
             if abs(port.speed_rad_s) < QUICK_STOP_DONE_RAD_S:
-                self.sm.reaction_done()
                 # the ramp is over: power stage off and brake on now, as the statusword says from this tick
-                port.motor_torque_nm = 0.0
-                port.brake_engaged = True
+                self.sm.reaction_done()
+                energised = False
+            else:
+                # Quick-stop ramp (option code 2): brake with up to max torque, then hand over to the brake.
+                demand = -max(-max_nm, min(max_nm, 4.0 * max_nm * port.speed_rad_s))
         else:
-            port.motor_torque_nm = 0.0
-            port.brake_engaged = True
+            energised = False
+        tripped = self.motor.step(demand, energised)
+        port.motor_torque_nm = self.motor.torque_nm
+        port.brake_engaged = not energised
+        if tripped is not EmcyCode.NO_ERROR:
+            self._enter_fault(tripped)
         self.store.set_local(0x6077, 0, round(port.motor_torque_nm * 1000.0 / rated))
+
+    def _watch_encoder(self, now_us: int) -> None:
+        """Encoder dropout: freeze the count, and trip when the motor turns under power meanwhile."""
+        if self._dropout_request_us is not None:
+            if self._frozen_counts is None:
+                self._frozen_counts = self._position_counts(now_us)
+            self._dropout_until_us = now_us + self._dropout_request_us
+            self._dropout_request_us = None
+            self._feedback_silent_us = 0
+            return  # frozen at this tick: the count has been silent for no time yet
+        frozen = self._frozen_counts
+        assert frozen is not None
+        if now_us >= self._dropout_until_us:
+            self._frozen_counts = None
+            self._lost_counts += frozen - self._position_counts(now_us)  # the count resumes from where it froze
+            return
+        if self.sm.state is DriveState.OPERATION_ENABLED and abs(self.port.speed_rad_s) > FEEDBACK_LOSS_SPEED_RAD_S:
+            self._feedback_silent_us += _TICK_US
+            if self._feedback_silent_us >= FEEDBACK_LOSS_US:
+                self._enter_fault(EmcyCode.INCREMENTAL_SENSOR_1)
+        else:
+            self._feedback_silent_us = 0
 
     def _publish_status(self, now_us: int) -> None:
         key = (self.sm.state, abs(self.port.speed_rad_s) > self.spec.max_speed_rad_s, self.store[(0x6060, 0)])
@@ -192,16 +274,31 @@ class WheelDriveNode:
 
     # -- helpers --------------------------------------------------------------------------------
     def _position_counts(self, now_us: int) -> int:
-        return math.floor(self.port.angle_at(now_us) * self.spec.encoder_counts_per_rev / (2.0 * math.pi))
+        if self._frozen_counts is not None:
+            return self._frozen_counts
+        counts = math.floor(self.port.angle_at(now_us) * self.spec.encoder_counts_per_rev / (2.0 * math.pi))
+        return counts + self._lost_counts
 
     def _enter_fault(self, code: EmcyCode) -> None:
         if self.sm.state in (DriveState.FAULT_REACTION_ACTIVE, DriveState.FAULT):
             return
         self.fault_code = code
         self.sm.fault()
+        if code in _HARD_TRIPS:
+            self.sm.reaction_done()  # no ramp: the bridge is off and the brake falls in now
+            self.motor.cut()
+            self.port.motor_torque_nm = 0.0
+            self.port.brake_engaged = True
+        register = 0x01 | _ERROR_CLASS_BITS.get(code >> 12, 0)
         self.store.set_local(0x603F, 0, code)
-        self.store.set_local(0x1001, 0, 0x01)
-        self._send(layout.COB_EMCY_BASE + self.node_id, _EMCY.pack(code, 0x01, bytes(5)))
+        self.store.set_local(0x1001, 0, register)
+        self._send(layout.COB_EMCY_BASE + self.node_id, _EMCY.pack(code, register, bytes(5)))
+
+    def _fault_cause_present(self) -> bool:
+        code = self.fault_code
+        if code == EmcyCode.INCREMENTAL_SENSOR_1:
+            return self._frozen_counts is not None
+        return self.motor.cause_present(code)
 
     def _clear_fault(self) -> None:
         """Fault reset (transition 15): the error register clears and the EMCY producer says so

@@ -34,6 +34,9 @@ class WheelSpec:
     inertia_kg_m2: float  # wheel plus reflected motor and gearbox inertia, about the axle
     viscous_friction_nm_s: float  # bearing and gearbox losses, torque per rad/s
     floor_friction_coefficient: float  # roller-floor Coulomb coefficient on a normal floor
+    # Rolling resistance: a torque c_rr N r opposing each wheel's rotation (roller deformation and
+    # roller bearings). 0.06 matches the seed-000 energy per metre and kg (docs/decisions.md).
+    rolling_resistance_coefficient: float = 0.06
 
     @property
     def k_m(self) -> float:
@@ -47,10 +50,24 @@ class DriveSpec:
     max_torque_permille: int  # CiA 402 0x6072, per thousand of rated torque
     max_speed_rad_s: float  # the drive cuts torque above this wheel speed
     encoder_counts_per_rev: int  # CiA 402 0x608F, at the wheel
+    # Motor and power stage, all seen at the wheel (through the gearbox).
+    torque_time_constant_s: float = 0.002  # current-loop bandwidth: torque follows its demand first-order
+    torque_constant_nm_a: float = 1.0  # wheel torque per motor ampere
+    peak_current_a: float = 25.0  # over-current trip level (above what max torque draws)
+    overcurrent_trip_time_s: float = 0.010  # the current must stay above the peak this long to trip
+    winding_resistance_ohm: float = 0.3  # copper losses I^2 R heat the winding
+    thermal_resistance_k_w: float = 1.5  # winding to ambient, steady state
+    thermal_time_constant_s: float = 300.0  # winding and housing, one first-order lag
+    max_winding_temperature_c: float = 120.0  # over-temperature trip (insulation class B with margin)
 
     @property
     def max_torque_nm(self) -> float:
         return self.rated_torque_nm * self.max_torque_permille / 1000.0
+
+    @property
+    def max_torque_current_a(self) -> float:
+        """The motor current at the power stage's torque limit (0x6072 at its maximum)."""
+        return self.max_torque_nm / self.torque_constant_nm_a
 
 
 @dataclass(frozen=True)
@@ -69,9 +86,15 @@ class BatterySpec:
     nominal_voltage_v: float
     full_voltage_v: float
     empty_voltage_v: float
-    internal_resistance_ohm: float
+    internal_resistance_ohm: float  # ohmic: the instant sag under load
     idle_power_w: float  # onboard computer, sensors and drive logic
-    drive_efficiency: float  # mechanical power out / electrical power in
+    drive_efficiency: float  # mechanical power out / electrical power in (motor, gearbox, inverter)
+    # One RC polarisation element: the slow part of the sag (diffusion in the cells).
+    polarisation_resistance_ohm: float = 0.02
+    polarisation_time_constant_s: float = 60.0
+    # Pack temperature: I^2 R heating into a lumped thermal mass that cools to ambient.
+    heat_capacity_j_k: float = 15_000.0  # about 15 kg of cells and housing
+    thermal_resistance_k_w: float = 0.5  # pack to ambient
 
 
 @dataclass(frozen=True)
@@ -135,20 +158,15 @@ def vehicle_from_fields(v: Fields) -> VehicleSpec:
     w = v.mapping("wheels")
     w.reject_unknown(
         {"radius_m", "half_wheelbase_m", "half_track_m", "inertia_kg_m2", "viscous_friction_nm_s",
-         "floor_friction_coefficient"}
+         "floor_friction_coefficient", "rolling_resistance_coefficient"}
     )
     d = v.mapping("drive")
-    d.reject_unknown({"rated_torque_nm", "max_torque_permille", "max_speed_rad_s", "encoder_counts_per_rev"})
     lim = v.mapping("limits")
     lim.reject_unknown(
         {"max_speed_m_s", "max_yaw_rate_rad_s", "max_accel_m_s2", "max_yaw_accel_rad_s2", "max_jerk_m_s3",
          "max_yaw_jerk_rad_s3"}
     )
     b = v.mapping("battery")
-    b.reject_unknown(
-        {"capacity_ah", "nominal_voltage_v", "full_voltage_v", "empty_voltage_v", "internal_resistance_ohm",
-         "idle_power_w", "drive_efficiency"}
-    )
     sensors = v.mapping("sensors", {})
     sensors.reject_unknown({"scanner", "marker_reader"})
     spec = VehicleSpec(
@@ -167,13 +185,11 @@ def vehicle_from_fields(v: Fields) -> VehicleSpec:
             inertia_kg_m2=w.positive("inertia_kg_m2"),
             viscous_friction_nm_s=w.number("viscous_friction_nm_s", min_value=0.0),
             floor_friction_coefficient=w.positive("floor_friction_coefficient"),
+            rolling_resistance_coefficient=w.number("rolling_resistance_coefficient",
+                                                    WheelSpec.rolling_resistance_coefficient,
+                                                    min_value=0.0, max_value=0.5),
         ),
-        drive=DriveSpec(
-            rated_torque_nm=d.positive("rated_torque_nm"),
-            max_torque_permille=d.integer("max_torque_permille", min_value=1, max_value=32767),
-            max_speed_rad_s=d.positive("max_speed_rad_s"),
-            encoder_counts_per_rev=d.integer("encoder_counts_per_rev", min_value=4),
-        ),
+        drive=_drive(d),
         limits=MotionLimits(
             max_speed_m_s=lim.positive("max_speed_m_s"),
             max_yaw_rate_rad_s=lim.positive("max_yaw_rate_rad_s"),
@@ -182,15 +198,7 @@ def vehicle_from_fields(v: Fields) -> VehicleSpec:
             max_jerk_m_s3=lim.positive("max_jerk_m_s3"),
             max_yaw_jerk_rad_s3=lim.positive("max_yaw_jerk_rad_s3"),
         ),
-        battery=BatterySpec(
-            capacity_ah=b.positive("capacity_ah"),
-            nominal_voltage_v=b.positive("nominal_voltage_v"),
-            full_voltage_v=b.positive("full_voltage_v"),
-            empty_voltage_v=b.positive("empty_voltage_v"),
-            internal_resistance_ohm=b.number("internal_resistance_ohm", min_value=0.0),
-            idle_power_w=b.number("idle_power_w", min_value=0.0),
-            drive_efficiency=b.number("drive_efficiency", min_value=0.05, max_value=1.0),
-        ),
+        battery=_battery(b),
         scanner=_scanner(sensors.mapping("scanner", {})),
         marker_reader=_marker_reader(sensors.mapping("marker_reader", {})),
         source=v.source,
@@ -198,9 +206,61 @@ def vehicle_from_fields(v: Fields) -> VehicleSpec:
     if spec.wheels.half_wheelbase_m * 2 > spec.chassis.length_m:
         raise w.error("half_wheelbase_m", f"at most half the chassis length ({spec.chassis.length_m / 2} m)",
                       spec.wheels.half_wheelbase_m)
-    if spec.battery.empty_voltage_v >= spec.battery.full_voltage_v:
-        raise b.error("empty_voltage_v", f"below full_voltage_v ({spec.battery.full_voltage_v})",
-                      spec.battery.empty_voltage_v)
+    return spec
+
+
+def _drive(f: Fields) -> DriveSpec:
+    f.reject_unknown({"rated_torque_nm", "max_torque_permille", "max_speed_rad_s", "encoder_counts_per_rev",
+                      "torque_time_constant_s", "torque_constant_nm_a", "peak_current_a", "overcurrent_trip_time_s",
+                      "winding_resistance_ohm", "thermal_resistance_k_w", "thermal_time_constant_s",
+                      "max_winding_temperature_c"})
+    d = DriveSpec
+    spec = DriveSpec(
+        rated_torque_nm=f.positive("rated_torque_nm"),
+        max_torque_permille=f.integer("max_torque_permille", min_value=1, max_value=32767),
+        max_speed_rad_s=f.positive("max_speed_rad_s"),
+        encoder_counts_per_rev=f.integer("encoder_counts_per_rev", min_value=4),
+        # at least two firmware ticks (1 ms): a faster current loop cannot be resolved
+        torque_time_constant_s=f.number("torque_time_constant_s", d.torque_time_constant_s, min_value=0.0002,
+                                        max_value=0.1),
+        torque_constant_nm_a=f.positive("torque_constant_nm_a", d.torque_constant_nm_a),
+        peak_current_a=f.positive("peak_current_a", d.peak_current_a),
+        overcurrent_trip_time_s=f.number("overcurrent_trip_time_s", d.overcurrent_trip_time_s, min_value=0.001,
+                                         max_value=1.0),
+        winding_resistance_ohm=f.number("winding_resistance_ohm", d.winding_resistance_ohm, min_value=0.0),
+        thermal_resistance_k_w=f.positive("thermal_resistance_k_w", d.thermal_resistance_k_w),
+        thermal_time_constant_s=f.positive("thermal_time_constant_s", d.thermal_time_constant_s),
+        max_winding_temperature_c=f.number("max_winding_temperature_c", d.max_winding_temperature_c,
+                                           min_value=40.0, max_value=250.0),
+    )
+    if spec.peak_current_a <= spec.max_torque_current_a:
+        # the drive would trip on its own torque limit
+        raise f.error("peak_current_a", f"above the current at max torque ({spec.max_torque_current_a:g} A = "
+                      "rated_torque_nm * max_torque_permille / 1000 / torque_constant_nm_a)", spec.peak_current_a)
+    return spec
+
+
+def _battery(f: Fields) -> BatterySpec:
+    f.reject_unknown({"capacity_ah", "nominal_voltage_v", "full_voltage_v", "empty_voltage_v",
+                      "internal_resistance_ohm", "idle_power_w", "drive_efficiency", "polarisation_resistance_ohm",
+                      "polarisation_time_constant_s", "heat_capacity_j_k", "thermal_resistance_k_w"})
+    d = BatterySpec
+    spec = BatterySpec(
+        capacity_ah=f.positive("capacity_ah"),
+        nominal_voltage_v=f.positive("nominal_voltage_v"),
+        full_voltage_v=f.positive("full_voltage_v"),
+        empty_voltage_v=f.positive("empty_voltage_v"),
+        internal_resistance_ohm=f.number("internal_resistance_ohm", min_value=0.0),
+        idle_power_w=f.number("idle_power_w", min_value=0.0),
+        drive_efficiency=f.number("drive_efficiency", min_value=0.05, max_value=1.0),
+        polarisation_resistance_ohm=f.number("polarisation_resistance_ohm", d.polarisation_resistance_ohm,
+                                             min_value=0.0),
+        polarisation_time_constant_s=f.positive("polarisation_time_constant_s", d.polarisation_time_constant_s),
+        heat_capacity_j_k=f.positive("heat_capacity_j_k", d.heat_capacity_j_k),
+        thermal_resistance_k_w=f.positive("thermal_resistance_k_w", d.thermal_resistance_k_w),
+    )
+    if spec.empty_voltage_v >= spec.full_voltage_v:
+        raise f.error("empty_voltage_v", f"below full_voltage_v ({spec.full_voltage_v})", spec.empty_voltage_v)
     return spec
 
 

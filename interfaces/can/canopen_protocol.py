@@ -55,7 +55,9 @@ class EmcyCode(IntEnum):
     """Emergency error codes (CiA 301 / CiA 402) sent by the drives."""
 
     NO_ERROR = 0x0000
-    OVER_CURRENT = 0x2310
-    OVER_TEMPERATURE = 0x4310
+    GENERIC = 0x1000  # generic error: an internal fault without a more specific code
+    OVER_CURRENT = 0x2310  # continuous over-current on the output (motor) side
+    OVER_TEMPERATURE = 0x4310  # excess temperature of the drive (the motor winding)
+    INCREMENTAL_SENSOR_1 = 0x7305  # CiA 402: position feedback (incremental encoder 1) lost
     HEARTBEAT_ERROR = 0x8130
     CONTROL = 0x8A00

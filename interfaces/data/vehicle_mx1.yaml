@@ -14,11 +14,20 @@ vehicle:
     inertia_kg_m2: 0.05        # wheel + motor rotor through a 1:20 gearbox
     viscous_friction_nm_s: 0.05
     floor_friction_coefficient: 0.6
+    rolling_resistance_coefficient: 0.06  # polyurethane rollers on concrete; fits the seed-000 energy model
   drive:
     rated_torque_nm: 10.0      # at the wheel, after the gearbox
     max_torque_permille: 2000  # 2x rated for acceleration peaks
     max_speed_rad_s: 30.0      # 2.3 m/s at the rim
     encoder_counts_per_rev: 16384
+    torque_time_constant_s: 0.002   # current loop, about 80 Hz torque bandwidth
+    torque_constant_nm_a: 1.0       # at the wheel: 0.055 Nm/A motor through 1:20 at 0.9
+    peak_current_a: 25.0            # over-current trip; max torque (20 Nm) draws 20 A
+    overcurrent_trip_time_s: 0.010
+    winding_resistance_ohm: 0.3
+    thermal_resistance_k_w: 1.5     # 63 W (14.5 A) continuous reaches the trip temperature
+    thermal_time_constant_s: 300.0
+    max_winding_temperature_c: 120.0
   limits:
     max_speed_m_s: 1.0
     max_yaw_rate_rad_s: 1.0
@@ -34,6 +43,10 @@ vehicle:
     internal_resistance_ohm: 0.05
     idle_power_w: 60.0
     drive_efficiency: 0.85
+    polarisation_resistance_ohm: 0.02
+    polarisation_time_constant_s: 60.0
+    heat_capacity_j_k: 15000.0      # about 15 kg of cells and housing
+    thermal_resistance_k_w: 0.5
   sensors:
     scanner:                   # safety laser scanner at the chassis centre, 0.2 m above the floor
       beam_count: 24

@@ -22,7 +22,8 @@ from interfaces.can import layout
 from interfaces.vehicle import BatterySpec, load_vehicle
 
 _names = itertools.count()
-NO_ERRORS = ImuErrors(gyro_noise_rad_s=0.0, gyro_bias_rad_s=0.0, accel_noise_m_s2=0.0)
+NO_ERRORS = ImuErrors(gyro_noise_rad_s=0.0, gyro_bias_rad_s=0.0, gyro_bias_walk_rad_s_sqrt_s=0.0,
+                      accel_noise_m_s2=0.0, accel_bias_m_s2=(0.0, 0.0), accel_bias_walk_m_s2_sqrt_s=0.0)
 
 
 @dataclass
@@ -115,7 +116,7 @@ def test_imu_without_errors_reports_the_truth_quantised(rig: Rig) -> None:
 
 
 def test_imu_yaw_rate_is_truth_plus_bias_plus_noise(rig: Rig) -> None:
-    errors = ImuErrors(gyro_noise_rad_s=0.002, gyro_bias_rad_s=0.004, accel_noise_m_s2=0.02)
+    errors = dataclasses.replace(NO_ERRORS, gyro_noise_rad_s=0.002, gyro_bias_rad_s=0.004, accel_noise_m_s2=0.02)
     truth = 0.3
     rig.add(ImuNode(Motion(truth, (0.5, 0.0)), np.random.default_rng(2026), errors))
     samples = rig.run(30_000, step_ms=10)
@@ -159,6 +160,71 @@ def test_imu_saturation_flags_and_clipping(rig: Rig, yaw_rate: float, accel: tup
         assert sample.signals["accel_y"] == pytest.approx(-32.0, abs=0.001)
 
 
+def test_imu_bias_random_walk_grows_as_sigma_sqrt_t() -> None:
+    """The true bias state over one long run (2000 s): its increments over non-overlapping windows of
+    T seconds spread as sigma sqrt(T), for the gyro and both accelerometer axes. The tolerance is four
+    standard errors of a standard deviation estimated from N windows, 1 / sqrt(2 N)."""
+    errors = ImuErrors()
+    imu = ImuNode(Motion(), np.random.default_rng(42), errors)
+    dt_s = imu.period_us / 1e6
+    n = 200_000
+    gyro = np.empty(n + 1)
+    accel = np.empty((n + 1, 2))
+    gyro[0], accel[0] = imu.gyro_bias_rad_s, imu.accel_bias_m_s2
+    for k in range(n):
+        imu.sample(k * imu.period_us, dt_s)
+        gyro[k + 1], accel[k + 1] = imu.gyro_bias_rad_s, imu.accel_bias_m_s2
+    assert gyro[0] == errors.gyro_bias_rad_s  # the turn-on bias is where the walk starts
+    for window_s in (1.0, 10.0):
+        step = round(window_s / dt_s)
+        walks = [(gyro, errors.gyro_bias_walk_rad_s_sqrt_s), (accel[:, 0], errors.accel_bias_walk_m_s2_sqrt_s),
+                 (accel[:, 1], errors.accel_bias_walk_m_s2_sqrt_s)]
+        for series, sigma in walks:
+            increments = np.diff(series[::step])
+            tolerance = 4.0 / math.sqrt(2 * len(increments))
+            assert increments.std() == pytest.approx(sigma * math.sqrt(window_s), rel=tolerance)
+            assert abs(increments.mean()) < 4 * sigma * math.sqrt(window_s) / math.sqrt(len(increments))
+
+
+def test_imu_output_carries_the_walking_bias(rig: Rig) -> None:
+    errors = dataclasses.replace(NO_ERRORS, gyro_bias_walk_rad_s_sqrt_s=0.01, accel_bias_walk_m_s2_sqrt_s=0.05)
+    imu = ImuNode(Motion(0.2, (1.0, -0.5)), np.random.default_rng(7), errors)
+    rig.add(imu)
+    for _ in range(5):
+        rig.run(990)
+        gyro_bias, (bx, by) = imu.gyro_bias_rad_s, imu.accel_bias_m_s2  # the bias of the next sample
+        (sample,) = rig.run(10)
+        assert sample.signals["yaw_rate"] == pytest.approx(0.2 + gyro_bias, abs=0.0005 / 2 + 1e-9)
+        assert sample.signals["accel_x"] == pytest.approx(1.0 + bx, abs=0.0005 + 1e-9)
+        assert sample.signals["accel_y"] == pytest.approx(-0.5 + by, abs=0.0005 + 1e-9)
+    assert imu.gyro_bias_rad_s != 0.0
+
+
+def test_imu_bias_step_shifts_the_output_and_reverses(rig: Rig) -> None:
+    imu = ImuNode(Motion(0.1, (0.3, 0.0)), np.random.default_rng(1), NO_ERRORS)
+    rig.add(imu)
+    before = rig.run(50)[-1].signals
+    imu.inject_bias_step(0.05, (0.2, -0.4))
+    after = rig.run(20)[-1].signals
+    assert after["yaw_rate"] - before["yaw_rate"] == pytest.approx(0.05, abs=0.0006)
+    assert after["accel_x"] - before["accel_x"] == pytest.approx(0.2, abs=0.0011)
+    assert after["accel_y"] - before["accel_y"] == pytest.approx(-0.4, abs=0.0011)
+    imu.inject_bias_step(-0.05, (-0.2, 0.4))
+    back = rig.run(20)[-1].signals
+    assert (back["yaw_rate"], back["accel_x"], back["accel_y"]) == (before["yaw_rate"], before["accel_x"],
+                                                                   before["accel_y"])
+    imu.inject_bias_step(20.0)  # a step past the range saturates the output
+    assert rig.run(10)[-1].signals["status"] == 0x01
+
+
+def test_imu_sample_rate_is_configurable(rig: Rig) -> None:
+    imu = ImuNode(Motion(), np.random.default_rng(1), period_ms=5)
+    rig.add(imu)
+    samples = rig.run(60)
+    assert [s.t_us for s in samples] == list(range(20_000, 60_001, 5_000))
+    assert imu.period_us == 5_000
+
+
 # -- BMS -------------------------------------------------------------------------------------------------
 def _wheels(torque_nm: float, speed_rad_s: float) -> list[WheelPort]:
     return [WheelPort(speed_rad_s=speed_rad_s, motor_torque_nm=torque_nm) for _ in range(4)]
@@ -166,14 +232,18 @@ def _wheels(torque_nm: float, speed_rad_s: float) -> list[WheelPort]:
 
 def _expected_battery(spec: BatterySpec, power_w: float, soc: float, samples: int, dt_s: float
                       ) -> tuple[float, float, float]:
-    """Integrate the battery model by hand: (soc, current, voltage) after `samples` samples."""
-    current = voltage = 0.0
+    """Integrate the battery model by hand: (soc, current, voltage) after `samples` samples. The
+    polarisation voltage follows its RC element exactly over each sample (current held)."""
+    current = voltage = polarisation = 0.0
+    decay = math.exp(-dt_s / spec.polarisation_time_constant_s)
     for _ in range(samples):
-        ocv = spec.empty_voltage_v + (spec.full_voltage_v - spec.empty_voltage_v) * soc
+        source = spec.empty_voltage_v + (spec.full_voltage_v - spec.empty_voltage_v) * soc - polarisation
         r = spec.internal_resistance_ohm
-        current = (ocv - math.sqrt(ocv * ocv - 4 * r * power_w)) / (2 * r)
-        voltage = ocv - current * r
+        current = (source - math.sqrt(source * source - 4 * r * power_w)) / (2 * r)
+        voltage = source - current * r
         assert voltage * current == pytest.approx(power_w)
+        rp = spec.polarisation_resistance_ohm
+        polarisation = current * rp + (polarisation - current * rp) * decay
         soc -= current * dt_s / (3600 * spec.capacity_ah)
     return soc, current, voltage
 
@@ -250,6 +320,79 @@ def test_bms_soc_never_below_zero(rig: Rig, battery: BatterySpec) -> None:
     samples = rig.run(1000)
     assert bms.soc == 0.0
     assert samples[-1].signals["state_of_charge"] == 0.0
+
+
+def test_bms_voltage_sags_further_through_the_polarisation_element(battery: BatterySpec) -> None:
+    """A load step: the ohmic drop at once, then the RC element's I Rp (1 - e^(-t / tau))."""
+    big = dataclasses.replace(battery, capacity_ah=1e6)  # the state of charge (and so the OCV) stays put
+    r = Rig()
+    try:
+        bms = BmsNode(big, _wheels(10.0, 25.0), initial_soc=0.9)
+        r.add(bms)
+        first = r.run(20)[-1].signals
+        ocv = big.empty_voltage_v + (big.full_voltage_v - big.empty_voltage_v) * 0.9
+        current = first["current"]
+        assert first["voltage"] == pytest.approx(ocv - current * big.internal_resistance_ohm, abs=0.01)
+        tau_s = big.polarisation_time_constant_s
+        samples = r.run(round(tau_s * 1000), step_ms=10)
+        current = bms.current_a
+        expected = ocv - current * big.internal_resistance_ohm - current * big.polarisation_resistance_ohm * (
+            1 - math.exp(-1.0))
+        assert samples[-1].signals["voltage"] == pytest.approx(expected, abs=0.02)
+        assert bms.polarisation_v == pytest.approx(current * big.polarisation_resistance_ohm * (1 - math.exp(-1)),
+                                                   rel=0.01)
+    finally:
+        r.close()
+
+
+def test_bms_temperature_rises_under_load_and_cools_to_ambient(battery: BatterySpec) -> None:
+    ohmic = dataclasses.replace(battery, polarisation_resistance_ohm=0.0, capacity_ah=1e6)  # constant I^2 R
+    r = Rig()
+    try:
+        wheels = _wheels(20.0, 25.0)  # 2 kW at the wheels, about 50 A from the pack
+        bms = BmsNode(ohmic, wheels, initial_soc=0.9)
+        r.add(bms)
+        samples = r.run(600_000, step_ms=100)  # ten minutes
+        heat_w = bms.current_a**2 * ohmic.internal_resistance_ohm
+        tau_s = ohmic.heat_capacity_j_k * ohmic.thermal_resistance_k_w
+        rise = heat_w * ohmic.thermal_resistance_k_w * (1 - math.exp(-(600.0 - 0.02) / tau_s))
+        assert bms.temperature_c - 25.0 == pytest.approx(rise, rel=0.01)
+        assert rise > 3.0
+        assert samples[-1].signals["temperature"] == round(bms.temperature_c)
+        temps = [s.signals["temperature"] for s in samples]
+        assert all(b >= a for a, b in itertools.pairwise(temps))
+        hot = bms.temperature_c
+        for w in wheels:
+            w.motor_torque_nm = 0.0
+        r.run(1_800_000, step_ms=100)  # half an hour at idle
+        idle_rise = bms.current_a**2 * ohmic.internal_resistance_ohm * ohmic.thermal_resistance_k_w
+        expected = 25.0 + idle_rise + (hot - 25.0 - idle_rise) * math.exp(-1800.0 / tau_s)
+        assert bms.temperature_c == pytest.approx(expected, abs=0.01)
+    finally:
+        r.close()
+
+
+def test_bms_injected_sag_lowers_the_voltage_until_ended(battery: BatterySpec) -> None:
+    big = dataclasses.replace(battery, capacity_ah=1e6, polarisation_resistance_ohm=0.0)
+    r = Rig()
+    try:
+        bms = BmsNode(big, _wheels(5.0, 20.0), initial_soc=0.9)
+        r.add(bms)
+        healthy = r.run(20)[-1].signals
+        bms.inject_sag(3.0)  # a weak cell
+        sagged = r.run(100)[-1].signals
+        assert sagged["voltage"] < healthy["voltage"] - 2.9
+        assert sagged["voltage"] * sagged["current"] == pytest.approx(healthy["voltage"] * healthy["current"],
+                                                                      rel=1e-3)  # same load: more current
+        bms.inject_sag(extra_resistance_ohm=0.2)  # a corroded connector: the sag grows with the load
+        resistive = r.run(100)[-1].signals
+        ocv = big.empty_voltage_v + (big.full_voltage_v - big.empty_voltage_v) * 0.9
+        assert resistive["voltage"] == pytest.approx(ocv - resistive["current"] * (big.internal_resistance_ohm + 0.2),
+                                                     abs=0.01)
+        bms.inject_sag()
+        assert r.run(100)[-1].signals["voltage"] == pytest.approx(healthy["voltage"], abs=0.011)
+    finally:
+        r.close()
 
 
 # -- e-stop -----------------------------------------------------------------------------------------

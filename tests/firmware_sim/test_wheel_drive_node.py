@@ -3,6 +3,7 @@ what the drive answers, as a CANopen master on the wire would."""
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import struct
@@ -13,7 +14,8 @@ import can
 import pytest
 
 from firmware_sim.device_bus import DeviceBus
-from firmware_sim.wheel_drive_node import SYNC_TIMEOUT_US, WheelDriveNode
+from firmware_sim.drive_motor import TEMPERATURE_RESET_HYSTERESIS_K
+from firmware_sim.wheel_drive_node import FEEDBACK_LOSS_SPEED_RAD_S, FEEDBACK_LOSS_US, SYNC_TIMEOUT_US, WheelDriveNode
 from firmware_sim.wheel_port import WheelPort
 from hil.lockstep_can import LockstepCanChannel
 from interfaces.can import layout
@@ -25,7 +27,13 @@ NODE_ID = 3  # not 1: COB-IDs must follow the node id
 COUNTS = 16384  # MX-1 encoder counts per wheel revolution
 SHUTDOWN, SWITCH_ON, ENABLE = int(Controlword.SHUTDOWN), int(Controlword.SWITCH_ON), int(Controlword.ENABLE_OPERATION)
 QUICK_STOP, FAULT_RESET = int(Controlword.QUICK_STOP), int(Controlword.FAULT_RESET)
+SETTLE_MS = 20  # ten torque time constants (2 ms) and well inside the SYNC watchdog
 _names = itertools.count()
+
+
+def settled(torque_nm: float) -> object:
+    """A torque after SETTLE_MS: within e^-10 of its target."""
+    return pytest.approx(torque_nm, rel=1e-4, abs=1e-9)
 
 
 @dataclass(frozen=True)
@@ -131,6 +139,12 @@ class Rig:
             self.cycle(cw)
         assert self.node.sm.state is DriveState.OPERATION_ENABLED
         self.frames()
+
+    def settle(self, controlword: int, torque_permille: int = 0) -> list[Frame]:
+        """One cycle, then long enough (10 time constants) for the motor's torque to reach the demand."""
+        frames = self.cycle(controlword, torque_permille)
+        self.run(SETTLE_MS)
+        return frames + self.frames()
 
     def statuswords(self, frames: list[Frame]) -> list[int]:
         return [layout.tpdo2().unpack(f.data)[0] for f in frames if f.cob_id == layout.COB_TPDO2_BASE + NODE_ID]
@@ -496,8 +510,8 @@ def test_first_tpdo1_after_start_reports_zero_velocity(rig: Rig) -> None:
 @pytest.mark.parametrize(("permille", "torque_nm"), [(500, 5.0), (-250, -2.5), (1000, 10.0), (0, 0.0), (1, 0.01)])
 def test_torque_is_target_per_mille_of_rated(enabled: Rig, permille: int, torque_nm: float) -> None:
     rig = enabled
-    rig.cycle(ENABLE, permille)
-    assert rig.port.motor_torque_nm == pytest.approx(torque_nm)
+    rig.settle(ENABLE, permille)
+    assert rig.port.motor_torque_nm == settled(torque_nm)
     assert rig.port.brake_engaged is False
     assert rig.sdo_read(0x6077, signed=True) == permille  # torque actual value
 
@@ -506,14 +520,14 @@ def test_torque_is_target_per_mille_of_rated(enabled: Rig, permille: int, torque
 def test_torque_clamped_by_max_torque(enabled: Rig, permille: int, torque_nm: float) -> None:
     rig = enabled
     assert rig.sdo_write(0x6072, 0, 1500, 2)[0] == 0x60
-    rig.cycle(ENABLE, permille)
-    assert rig.port.motor_torque_nm == pytest.approx(torque_nm)
+    rig.settle(ENABLE, permille)
+    assert rig.port.motor_torque_nm == settled(torque_nm)
 
 
 def test_default_max_torque_clamps_at_rated(enabled: Rig) -> None:
     rig = enabled
-    rig.cycle(ENABLE, 2000)
-    assert rig.port.motor_torque_nm == pytest.approx(10.0)  # 0x6072 = 1000 by default
+    rig.settle(ENABLE, 2000)
+    assert rig.port.motor_torque_nm == settled(10.0)  # 0x6072 = 1000 by default
 
 
 def test_no_torque_unless_operation_enabled_in_cyclic_synchronous_torque(rig: Rig) -> None:
@@ -526,8 +540,8 @@ def test_no_torque_unless_operation_enabled_in_cyclic_synchronous_torque(rig: Ri
     assert rig.node.sm.state is DriveState.OPERATION_ENABLED
     assert (rig.port.motor_torque_nm, rig.port.brake_engaged) == (0.0, True)  # mode 0: no torque
     rig.sdo_write(0x6060, 0, 10, 1)
-    rig.run(1)
-    assert (rig.port.motor_torque_nm, rig.port.brake_engaged) == (5.0, False)
+    rig.run(SETTLE_MS)
+    assert (rig.port.motor_torque_nm, rig.port.brake_engaged) == (settled(5.0), False)
     rig.cycle(SWITCH_ON, 500)  # disable operation
     assert (rig.port.motor_torque_nm, rig.port.brake_engaged) == (0.0, True)
 
@@ -542,11 +556,11 @@ def test_over_speed_refuses_torque_in_the_direction_of_motion(enabled: Rig, dire
     (word,) = rig.statuswords(frames)
     assert word & SW_BIT_INTERNAL_LIMIT
     assert decode_statusword(word) is DriveState.OPERATION_ENABLED
-    rig.cycle(ENABLE, round(-direction * 1000))  # braking is allowed
-    assert rig.port.motor_torque_nm == pytest.approx(-direction * 10.0)
+    rig.settle(ENABLE, round(-direction * 1000))  # braking is allowed
+    assert rig.port.motor_torque_nm == settled(-direction * 10.0)
     rig.port.speed_rad_s = direction * (rig.spec.max_speed_rad_s - 1.0)
-    frames = rig.cycle(ENABLE, round(direction * 1000))
-    assert rig.port.motor_torque_nm == pytest.approx(direction * 10.0)
+    frames = rig.settle(ENABLE, round(direction * 1000))
+    assert rig.port.motor_torque_nm == settled(direction * 10.0)
     (word,) = rig.statuswords(frames)
     assert not word & SW_BIT_INTERNAL_LIMIT
 
@@ -585,12 +599,12 @@ def test_sync_silence_in_operation_enabled_raises_emcy_and_fault(enabled: Rig) -
     (emcy,) = [f for f in frames if f.cob_id == 0x080 + NODE_ID]
     assert emcy.t_us == last_sync_us + SYNC_TIMEOUT_US + 1000
     assert len(emcy.data) == 8
-    assert _emcy(emcy) == (0x8A00, 0x01, bytes(5))
+    assert _emcy(emcy) == (0x8A00, 0x11, bytes(5))  # error register: generic + communication
     assert rig.node.sm.state is DriveState.FAULT
     assert [decode_statusword(w) for w in rig.statuswords(frames)] == [DriveState.FAULT]
     assert (rig.port.motor_torque_nm, rig.port.brake_engaged) == (0.0, True)
     assert rig.sdo_read(0x603F) == 0x8A00
-    assert rig.sdo_read(0x1001) == 0x01
+    assert rig.sdo_read(0x1001) == 0x11
 
 
 def test_sync_silence_outside_operation_enabled_is_no_fault(rig: Rig) -> None:
@@ -617,9 +631,9 @@ def test_fault_reset_on_rising_edge(enabled: Rig) -> None:
     assert rig.sdo_read(0x1001) == 0
     assert rig.sdo_read(0x603F) == 0x8A00  # 0x603F keeps the last error
     rig.cycle(SHUTDOWN)
-    rig.cycle(ENABLE, 200)
+    rig.settle(ENABLE, 200)
     assert rig.node.sm.state is DriveState.OPERATION_ENABLED
-    assert rig.port.motor_torque_nm == pytest.approx(2.0)
+    assert rig.port.motor_torque_nm == settled(2.0)
 
 
 def test_fault_reset_held_high_is_no_edge(enabled: Rig) -> None:
@@ -645,14 +659,15 @@ def test_leaving_nmt_operational_under_load_is_a_fault(enabled: Rig) -> None:
     assert (rig.port.motor_torque_nm, rig.port.brake_engaged) == (0.0, True)
 
 
-@pytest.mark.parametrize("code", [EmcyCode.OVER_TEMPERATURE, EmcyCode.OVER_CURRENT, EmcyCode.HEARTBEAT_ERROR])
-def test_inject_fault_sends_emcy_with_that_code(enabled: Rig, code: EmcyCode) -> None:
+@pytest.mark.parametrize(("code", "register"), [(EmcyCode.OVER_TEMPERATURE, 0x09), (EmcyCode.GENERIC, 0x01),
+                                              (EmcyCode.HEARTBEAT_ERROR, 0x11)])
+def test_inject_fault_sends_emcy_with_that_code(enabled: Rig, code: EmcyCode, register: int) -> None:
     rig = enabled
     rig.port.speed_rad_s = 8.0
     rig.cycle(ENABLE, 500)
     rig.node.inject_fault(code)
     (emcy,) = rig.frames_on(layout.COB_EMCY_BASE)
-    assert _emcy(emcy) == (code, 0x01, bytes(5))
+    assert _emcy(emcy) == (code, register, bytes(5))  # error register: generic + the code's class bit
     assert rig.node.fault_code is code
     rig.run(1)
     assert rig.node.sm.state is DriveState.FAULT_REACTION_ACTIVE  # still braking the wheel
@@ -667,13 +682,239 @@ def test_inject_fault_sends_emcy_with_that_code(enabled: Rig, code: EmcyCode) ->
     assert rig.sdo_read(0x603F) == code
 
 
+# -- the motor: torque lag, current, winding temperature, protections ---------------------------------
+def test_torque_follows_the_demand_first_order(enabled: Rig) -> None:
+    rig = enabled
+    tau_ms = rig.spec.torque_time_constant_s * 1000
+    assert tau_ms == 2.0
+    torques = []
+    rig.cycle(ENABLE, 1000)  # latched on this SYNC: the current loop starts now
+    torques.append(rig.port.motor_torque_nm)
+    for _ in range(9):
+        rig.run(1)
+        torques.append(rig.port.motor_torque_nm)
+    # exact first-order response sampled at the 1 ms tick: 10 Nm (1 - e^(-t / tau)), t = 1..10 ms
+    assert torques == pytest.approx([10.0 * (1 - math.exp(-(k + 1) / tau_ms)) for k in range(10)], rel=1e-12)
+    assert torques[1] == pytest.approx(10.0 * 0.632, rel=1e-3)  # 63 % after one time constant
+    # 0x6077 lags too (the SDO answer comes before the next tick's update)
+    assert rig.sdo_read(0x6077, signed=True) == round(1000 * (1 - math.exp(-10 / tau_ms)))
+    assert rig.node.current_a == pytest.approx(rig.port.motor_torque_nm / rig.spec.torque_constant_nm_a)
+    rig.cycle(SWITCH_ON)  # power stage off: no current, no torque at once, brake in
+    assert (rig.port.motor_torque_nm, rig.port.brake_engaged, rig.node.current_a) == (0.0, True, 0.0)
+
+
+def test_winding_heats_by_i2r_and_cools_to_ambient(enabled: Rig) -> None:
+    rig = enabled
+    s = rig.spec
+    assert rig.node.winding_temperature_c == 25.0
+    for _ in range(200):  # one second at 8 Nm
+        rig.cycle(ENABLE, 800)
+        rig.run(4)
+    current = 8.0 / s.torque_constant_nm_a
+    assert rig.node.current_a == pytest.approx(current)
+    decay = math.exp(-1.0 / s.thermal_time_constant_s)  # over one second
+    rise_k = current**2 * s.winding_resistance_ohm * s.thermal_resistance_k_w * (1 - decay)
+    assert rig.node.winding_temperature_c - 25.0 == pytest.approx(rise_k, rel=0.01)  # the torque lag: a few ms
+    hot = rig.node.winding_temperature_c
+    rig.cycle(SWITCH_ON)
+    rig.run(1000)
+    assert rig.node.winding_temperature_c - 25.0 == pytest.approx((hot - 25.0) * decay, rel=0.01)
+
+
+def _thermal_rig(spec: DriveSpec) -> Rig:
+    """A drive whose winding heats in seconds, not minutes, so a test can wait for it."""
+    rig = Rig(dataclasses.replace(spec, thermal_time_constant_s=2.0))
+    rig.enable()
+    assert rig.sdo_write(0x6072, 0, spec.max_torque_permille, 2)[0] == 0x60
+    return rig
+
+
+def test_over_temperature_trips_after_the_analytic_time_and_resets_once_cooled(spec: DriveSpec) -> None:
+    rig = _thermal_rig(spec)
+    try:
+        s = rig.spec
+        current = s.max_torque_nm / s.torque_constant_nm_a  # a stalled wheel at full torque: 20 A
+        steady_rise_k = current**2 * s.winding_resistance_ohm * s.thermal_resistance_k_w
+        trip_rise_k = s.max_winding_temperature_c - 25.0
+        expected_s = -s.thermal_time_constant_s * math.log(1 - trip_rise_k / steady_rise_k)
+        t0 = rig.now_us
+        emcy: list[Frame] = []
+        while not emcy:
+            assert rig.now_us - t0 < 2 * expected_s * 1e6
+            rig.cycle(ENABLE, s.max_torque_permille)
+            rig.run(4)
+            emcy = rig.frames_on(layout.COB_EMCY_BASE)
+        (frame,) = emcy
+        assert (frame.t_us - t0) / 1e6 == pytest.approx(expected_s, rel=0.05)
+        assert _emcy(frame) == (EmcyCode.OVER_TEMPERATURE, 0x09, bytes(5))  # generic + temperature
+        assert rig.node.fault_code is EmcyCode.OVER_TEMPERATURE
+        assert rig.node.sm.state is DriveState.FAULT  # the wheel stood still: the braking ramp is over at once
+        assert (rig.port.motor_torque_nm, rig.port.brake_engaged) == (0.0, True)
+        assert rig.sdo_read(0x603F) == EmcyCode.OVER_TEMPERATURE
+        # still hot: a fault reset is refused, without an EMCY
+        rig.cycle(0)
+        rig.cycle(FAULT_RESET)
+        assert rig.node.sm.state is DriveState.FAULT
+        assert rig.frames_on(layout.COB_EMCY_BASE) == []
+        # cooled below the trip temperature minus the hysteresis: the reset takes
+        cool_s = s.thermal_time_constant_s * math.log(trip_rise_k / (trip_rise_k - TEMPERATURE_RESET_HYSTERESIS_K))
+        rig.run(round(cool_s * 1000) + 20)
+        assert rig.node.winding_temperature_c < s.max_winding_temperature_c - TEMPERATURE_RESET_HYSTERESIS_K
+        rig.cycle(0)
+        frames = rig.cycle(FAULT_RESET)
+        assert rig.node.sm.state is DriveState.SWITCH_ON_DISABLED
+        (ok,) = [f for f in frames if f.cob_id == layout.COB_EMCY_BASE + NODE_ID]
+        assert _emcy(ok) == (0x0000, 0x00, bytes(5))
+    finally:
+        rig.close()
+
+
+def test_inject_overtemperature_trips_at_once_and_cools_before_reset(enabled: Rig) -> None:
+    rig = enabled
+    rig.cycle(ENABLE, 100)
+    rig.node.inject_overtemperature()
+    assert rig.node.winding_temperature_c == rig.spec.max_winding_temperature_c + 5.0
+    rig.run(1)
+    (emcy,) = rig.frames_on(layout.COB_EMCY_BASE)
+    assert _emcy(emcy)[0] == EmcyCode.OVER_TEMPERATURE
+    rig.run(1)
+    assert rig.node.sm.state is DriveState.FAULT
+    rig.cycle(0)
+    rig.cycle(FAULT_RESET)
+    assert rig.node.sm.state is DriveState.FAULT  # 5 K above the trip: minutes of cooling ahead (tau 300 s)
+
+
+def test_overcurrent_trips_after_its_trip_time_and_switches_off_at_once(enabled: Rig) -> None:
+    rig = enabled
+    s = rig.spec
+    rig.port.speed_rad_s = 5.0  # turning: an over-current trip does not ramp, the bridge is off at once
+    rig.settle(ENABLE, 500)
+    t0 = rig.now_us
+    rig.node.inject_overcurrent()  # a phase short: twice the peak current on top, for 50 ms
+    frames = rig.cycle(ENABLE, 500)
+    assert rig.node.current_a == pytest.approx(5.0 / s.torque_constant_nm_a + 2 * s.peak_current_a, rel=1e-3)
+    for _ in range(2):
+        rig.run(4)
+        frames += rig.frames() + rig.cycle(ENABLE, 500)
+    (emcy,) = [f for f in frames if f.cob_id == layout.COB_EMCY_BASE + NODE_ID]
+    assert emcy.t_us - t0 == round(s.overcurrent_trip_time_s * 1e6)
+    assert _emcy(emcy) == (EmcyCode.OVER_CURRENT, 0x03, bytes(5))  # generic + current
+    assert rig.node.sm.state is DriveState.FAULT
+    assert (rig.port.motor_torque_nm, rig.port.brake_engaged) == (0.0, True)
+    assert [decode_statusword(w) for w in rig.statuswords(frames)][-1] is DriveState.FAULT
+    rig.cycle(0)
+    rig.cycle(FAULT_RESET)  # the short is still there
+    assert rig.node.sm.state is DriveState.FAULT
+    rig.run(50)
+    rig.cycle(0)
+    rig.cycle(FAULT_RESET)
+    assert rig.node.sm.state is DriveState.SWITCH_ON_DISABLED
+
+
+def test_overcurrent_shorter_than_the_trip_time_or_at_max_torque_does_not_trip(enabled: Rig) -> None:
+    rig = enabled
+    assert rig.sdo_write(0x6072, 0, rig.spec.max_torque_permille, 2)[0] == 0x60
+    for _ in range(20):  # 100 ms at the torque limit: 20 A, under the 25 A peak
+        rig.cycle(ENABLE, rig.spec.max_torque_permille)
+        rig.run(4)
+    assert rig.node.current_a == pytest.approx(rig.spec.max_torque_current_a, rel=1e-6)
+    rig.node.inject_overcurrent(duration_us=round(rig.spec.overcurrent_trip_time_s * 1e6) - 1000)
+    frames: list[Frame] = []
+    for _ in range(10):
+        frames += rig.cycle(ENABLE, rig.spec.max_torque_permille)
+        rig.run(4)
+        frames += rig.frames()
+    assert [f for f in frames if f.cob_id == layout.COB_EMCY_BASE + NODE_ID] == []
+    assert rig.node.sm.state is DriveState.OPERATION_ENABLED
+
+
+def test_a_short_while_the_bridge_is_off_draws_nothing(enabled: Rig) -> None:
+    rig = enabled
+    rig.cycle(SWITCH_ON)
+    rig.node.inject_overcurrent()
+    rig.run(30)
+    assert rig.node.current_a == 0.0
+    assert rig.frames_on(layout.COB_EMCY_BASE) == []
+
+
+# -- encoder dropout --------------------------------------------------------------------------------
+def _spin(rig: Rig, speed_rad_s: float) -> None:
+    """The wheel turns at a constant speed from now on (the port extrapolates its angle)."""
+    rig.port.angle_rad = 0.0
+    rig.port.speed_rad_s = speed_rad_s
+    rig.port.state_time_us = rig.now_us
+
+
+def _true_counts(rig: Rig) -> int:
+    return math.floor(rig.port.angle_at(rig.now_us) * COUNTS / (2 * math.pi))
+
+
+def test_encoder_dropout_freezes_tpdo1_and_loses_the_counts_it_missed(enabled: Rig) -> None:
+    rig = enabled
+    speed = FEEDBACK_LOSS_SPEED_RAD_S / 2  # too slow for the feedback monitor to notice
+    _spin(rig, speed)
+    samples: list[tuple[int, int]] = []
+    true_at_sync: list[int] = []
+
+    def cycles(n: int) -> None:
+        for _ in range(n):
+            samples.append(_tpdo1(rig.cycle(ENABLE, 200)))
+            true_at_sync.append(_true_counts(rig))
+            rig.run(4)
+
+    cycles(4)
+    rig.node.inject_encoder_dropout(30_000)
+    frozen_from = _true_counts(rig)
+    rig.run(1)  # the count freezes at the next tick
+    assert rig.node.encoder_dropout_active
+    cycles(5)
+    during = samples[4:10]
+    assert {p for p, _ in during[1:]} == {during[1][0]} and all(v == 0 for _, v in during[2:])
+    assert abs(during[1][0] - frozen_from) <= 1
+    cycles(8)
+    assert not rig.node.encoder_dropout_active
+    assert rig.node.sm.state is DriveState.OPERATION_ENABLED
+    position, velocity = samples[-1]
+    expected_velocity = speed * COUNTS / (2 * math.pi)
+    assert abs(velocity - expected_velocity) <= 1.0 / 0.005 + 1
+    missed = speed * 0.030 * COUNTS / (2 * math.pi)
+    assert true_at_sync[-1] - position == pytest.approx(missed, abs=2)  # pulses lost for good
+    assert rig.node.sm.state is DriveState.OPERATION_ENABLED
+    assert rig.frames_on(layout.COB_EMCY_BASE) == []
+
+
+def test_encoder_dropout_on_a_turning_motor_trips_the_feedback_monitor(enabled: Rig) -> None:
+    rig = enabled
+    _spin(rig, 5.0)
+    rig.settle(ENABLE, 300)
+    t0 = rig.now_us
+    rig.node.inject_encoder_dropout(100_000)
+    frames: list[Frame] = []
+    for _ in range(6):
+        frames += rig.cycle(ENABLE, 300)
+        rig.run(4)
+        frames += rig.frames()
+    (emcy,) = [f for f in frames if f.cob_id == layout.COB_EMCY_BASE + NODE_ID]
+    assert emcy.t_us - t0 == FEEDBACK_LOSS_US + 1000  # silent from the tick after the injection
+    assert _emcy(emcy) == (EmcyCode.INCREMENTAL_SENSOR_1, 0x01, bytes(5))
+    assert rig.node.sm.state is DriveState.FAULT  # no ramp without feedback: bridge off, brake in
+    assert (rig.port.motor_torque_nm, rig.port.brake_engaged) == (0.0, True)
+    rig.cycle(0)
+    rig.cycle(FAULT_RESET)  # the encoder is still silent
+    assert rig.node.sm.state is DriveState.FAULT
+    rig.run(100)
+    rig.cycle(0)
+    rig.cycle(FAULT_RESET)
+    assert rig.node.sm.state is DriveState.SWITCH_ON_DISABLED
+
+
 def test_crash_silences_the_node_and_engages_the_brake(spec: DriveSpec) -> None:
     rig = Rig(spec)
     try:
         rig.enable()
         rig.sdo_write(0x1017, 0, 100, 2)
-        rig.cycle(ENABLE, 800)
-        assert rig.port.motor_torque_nm == pytest.approx(8.0)
+        rig.settle(ENABLE, 800)
+        assert rig.port.motor_torque_nm == settled(8.0)
         rig.node.crash()
         assert (rig.port.motor_torque_nm, rig.port.brake_engaged) == (0.0, True)
         for _ in range(100):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -70,6 +71,27 @@ def test_the_default_vehicle_loads() -> None:
     spec = load_vehicle()
     assert spec.wheels.k_m == pytest.approx(0.55)
     assert spec.drive.max_torque_nm == pytest.approx(20.0)
+    assert spec.drive.max_torque_current_a == pytest.approx(20.0)
+
+
+def test_peak_current_error_names_the_current_at_max_torque(tmp_path: Path) -> None:
+    path = tmp_path / "v.yaml"
+    path.write_text(DEFAULT_VEHICLE_FILE.read_text().replace("peak_current_a: 25.0", "peak_current_a: 20.0"))
+    with pytest.raises(ConfigError, match=r"above the current at max torque \(20 A"):
+        load_vehicle(path)
+
+
+def test_the_new_device_fields_are_optional(tmp_path: Path) -> None:
+    """A vehicle file written before the drive, battery and wheel models gained their fields still
+    loads, with the MX-1's values."""
+    lines = DEFAULT_VEHICLE_FILE.read_text().splitlines(keepends=True)
+    new_keys = ("rolling_resistance_coefficient", "torque_time_constant_s", "torque_constant_nm_a", "peak_current_a",
+                "overcurrent_trip_time_s", "winding_resistance_ohm", "thermal_resistance_k_w",
+                "thermal_time_constant_s", "max_winding_temperature_c", "polarisation_resistance_ohm",
+                "polarisation_time_constant_s", "heat_capacity_j_k")
+    path = tmp_path / "v.yaml"
+    path.write_text("".join(line for line in lines if line.strip().split(":")[0] not in new_keys))
+    assert load_vehicle(path) == dataclasses.replace(load_vehicle(), source=str(path))
 
 
 @pytest.mark.parametrize(
@@ -81,6 +103,19 @@ def test_the_default_vehicle_loads() -> None:
         ("max_torque_permille: 2000", "max_torque_permille: 2000.5", "vehicle.drive.max_torque_permille"),
         ("drive_efficiency: 0.85", "drive_efficiency: 1.2", "vehicle.battery.drive_efficiency"),
         ("empty_voltage_v: 42.0", "empty_voltage_v: 60.0", "vehicle.battery.empty_voltage_v"),
+        ("rolling_resistance_coefficient: 0.06", "rolling_resistance_coefficient: -0.01",
+         "vehicle.wheels.rolling_resistance_coefficient"),
+        ("torque_time_constant_s: 0.002", "torque_time_constant_s: 0.0001", "vehicle.drive.torque_time_constant_s"),
+        ("torque_constant_nm_a: 1.0", "torque_constant_nm_a: 0", "vehicle.drive.torque_constant_nm_a"),
+        ("peak_current_a: 25.0", "peak_current_a: 18.0", "vehicle.drive.peak_current_a"),
+        ("thermal_time_constant_s: 300.0", "thermal_time_constant_s: -1", "vehicle.drive.thermal_time_constant_s"),
+        ("max_winding_temperature_c: 120.0", "max_winding_temperature_c: hot",
+         "vehicle.drive.max_winding_temperature_c"),
+        ("encoder_counts_per_rev: 16384", "encoder_counts_per_rev: 16384\n    encoder_type: sincos",
+         "vehicle.drive.encoder_type"),
+        ("polarisation_time_constant_s: 60.0", "polarisation_time_constant_s: 0",
+         "vehicle.battery.polarisation_time_constant_s"),
+        ("heat_capacity_j_k: 15000.0", "heat_capacity_j_k: -5", "vehicle.battery.heat_capacity_j_k"),
     ],
 )
 def test_bad_vehicle_fields(tmp_path: Path, old: str, new: str, field: str) -> None:

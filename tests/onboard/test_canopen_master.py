@@ -44,8 +44,10 @@ Frame = tuple[int, int, bytes]  # (instant in us, COB-ID, data)
 
 
 def drive_spec() -> DriveSpec:
+    # An ideal current loop (no torque lag): these tests check what the master commands, not how fast
+    # the drives' motors follow it (tests/firmware_sim/test_wheel_drive_node.py does).
     return dataclasses.replace(load_vehicle().drive, rated_torque_nm=RATED_TORQUE_NM,
-                               encoder_counts_per_rev=COUNTS_PER_REV)
+                               encoder_counts_per_rev=COUNTS_PER_REV, torque_time_constant_s=1e-9)
 
 
 class MasterRig:
