@@ -1,4 +1,6 @@
-"""Decoding of the plain sensor frames (sensors.dbc) with freshness and loss accounting."""
+"""Decoding of the sensor frames (sensors.dbc) with freshness and loss accounting: the plain periodic
+frames (IMU, BMS, e-stop, floor-marker reader) and the laser scanner's scans, each assembled from its
+header and range frames."""
 
 from __future__ import annotations
 
@@ -7,6 +9,8 @@ from typing import Any
 
 from interfaces import rates
 from interfaces.can import layout
+
+SCAN_STALE_TIMEOUT_MS = 250  # 2.5 periods of a 10 Hz scanner: one lost scan is tolerated, two are not
 
 
 @dataclass
@@ -25,22 +29,180 @@ class SensorChannel:
         return self.last_us is not None and now_us - self.last_us <= timeout_ms * 1000
 
 
+@dataclass(frozen=True)
+class MarkerReading:
+    """A floor code decoded by the marker reader: where its centre lies from the camera, vehicle frame."""
+
+    marker_id: int
+    offset_x_m: float
+    offset_y_m: float
+    angle_rad: float  # the code's orientation relative to the vehicle heading
+    time_us: int
+
+
+@dataclass(frozen=True)
+class Scan:
+    """One complete scan: ranges from the scanner origin, first beam the most clockwise (None: no return)."""
+
+    scan_number: int
+    time_us: int  # when its header arrived
+    status: int
+    ranges_m: tuple[float | None, ...]
+
+    @property
+    def contaminated(self) -> bool:
+        return bool(self.status & layout.SCAN_STATUS_CONTAMINATED)
+
+    @property
+    def fault(self) -> bool:
+        return bool(self.status & layout.SCAN_STATUS_FAULT)
+
+    @property
+    def usable(self) -> bool:
+        """Whether the scanner vouches for this scan (window clean, safety outputs on)."""
+        return not self.status & (layout.SCAN_STATUS_CONTAMINATED | layout.SCAN_STATUS_FAULT)
+
+
+@dataclass
+class _ScanInProgress:
+    scan_number: int
+    time_us: int
+    status: int
+    beam_count: int
+    raw: list[int]
+    missing: set[int]  # frame indices not yet received
+    repeat: bool  # the header repeats the last complete scan's number: its frames are ignored
+
+
+class ScannerChannel:
+    """The laser scanner's scans, assembled from SCANNER_SCAN frames. A scan counts once it is complete:
+    a frame missing (or a header that never came) makes it `incomplete`, noticed when the next scan
+    starts; `lost` counts scan numbers skipped between complete scans (for whatever reason); `stale`
+    scans repeat the last number (a scanner stuck resending), `frozen` ones carry a new number over
+    exactly the ranges of the one before (a pipeline stuck while the counter runs)."""
+
+    def __init__(self, message: Any) -> None:
+        self._message = message
+        self.name: str = message.name
+        self.frame_id: int = message.frame_id
+        self.range_step_m: float = message.get_signal_by_name("range_0").scale
+        self.latest_scan: Scan | None = None
+        self.received = 0
+        self.incomplete = 0
+        self.lost = 0
+        self.stale = 0
+        self.frozen = 0
+        self.frozen_in_a_row = 0  # complete scans in a row that repeat the ranges before them
+        self.malformed = 0
+        self._pending: _ScanInProgress | None = None
+        self._orphan_tag: int | None = None  # tag of range frames seen without their header (counted once)
+
+    @property
+    def last_us(self) -> int | None:
+        return None if self.latest_scan is None else self.latest_scan.time_us
+
+    def fresh(self, now_us: int, timeout_ms: int = SCAN_STALE_TIMEOUT_MS) -> bool:
+        return self.latest_scan is not None and now_us - self.latest_scan.time_us <= timeout_ms * 1000
+
+    def handle(self, data: bytes, now_us: int) -> None:
+        if len(data) != self._message.length:
+            self.malformed += 1
+            return
+        try:
+            values = self._message.decode(data, scaling=False, decode_choices=False)
+        except Exception:  # cantools raises several types for undecodable payloads
+            self.malformed += 1
+            return
+        if values["frame_index"] == 0:
+            self._header(values, now_us)
+        else:
+            self._ranges(values)
+
+    def _header(self, values: dict[str, int], now_us: int) -> None:
+        pending = self._pending
+        if pending is not None and pending.missing and not pending.repeat:
+            self.incomplete += 1
+        self._pending = None
+        self._orphan_tag = None
+        number, beams = values["scan_number"], values["beam_count"]
+        if not 1 <= beams <= layout.SCAN_MAX_BEAMS or values["scan_tag"] != number & 0x0F:
+            self.malformed += 1
+            return
+        frames = -(-beams // layout.SCAN_RANGES_PER_FRAME)
+        last = self.latest_scan
+        repeat = last is not None and number == last.scan_number
+        if repeat:
+            self.stale += 1
+        self._pending = _ScanInProgress(number, now_us, values["status"], beams, [layout.SCAN_RAW_NO_RETURN] * beams,
+                                        set(range(1, frames + 1)), repeat)
+
+    def _ranges(self, values: dict[str, int]) -> None:
+        pending, tag, index = self._pending, values["scan_tag"], values["frame_index"]
+        last = self.latest_scan
+        if pending is None and last is not None and tag == last.scan_number & 0x0F:
+            return  # a late copy of a frame of the scan just completed
+        if pending is None or tag != pending.scan_number & 0x0F:
+            # A range frame without its header: the scan it belongs to is incomplete.
+            if pending is not None and not pending.repeat:
+                self.incomplete += 1
+            self._pending = None
+            if tag != self._orphan_tag:
+                self.incomplete += 1
+                self._orphan_tag = tag
+            return
+        if pending.repeat:
+            return
+        first = (index - 1) * layout.SCAN_RANGES_PER_FRAME
+        if first >= pending.beam_count:
+            self.malformed += 1
+            return
+        n = min(layout.SCAN_RANGES_PER_FRAME, pending.beam_count - first)
+        pending.raw[first:first + n] = [values[f"range_{k}"] for k in range(n)]
+        pending.missing.discard(index)
+        if not pending.missing:
+            self._complete(pending)
+
+    def _complete(self, pending: _ScanInProgress) -> None:
+        self._pending = None
+        step, no_return = self.range_step_m, layout.SCAN_RAW_NO_RETURN
+        scan = Scan(pending.scan_number, pending.time_us, pending.status,
+                    tuple(None if raw == no_return else raw * step for raw in pending.raw))
+        last = self.latest_scan
+        if last is not None:
+            self.lost += (scan.scan_number - last.scan_number - 1) & 0xFFFF
+            if (scan.usable and scan.ranges_m == last.ranges_m and scan.status == last.status
+                    and any(r is not None for r in scan.ranges_m)):
+                self.frozen += 1
+                self.frozen_in_a_row += 1
+            else:
+                self.frozen_in_a_row = 0
+        self.latest_scan = scan
+        self.received += 1
+
+
 class SensorFrames:
-    """The onboard view of the IMU, BMS and e-stop frames."""
+    """The onboard view of the IMU, BMS, e-stop, marker-reader and laser-scanner frames."""
 
     def __init__(self) -> None:
         db = layout.sensor_database()
         self._messages: dict[int, Any] = {}
         self.channels: dict[int, SensorChannel] = {}
-        for name in (layout.IMU_FRAME, layout.BMS_FRAME, layout.ESTOP_FRAME):
+        for name in (layout.IMU_FRAME, layout.BMS_FRAME, layout.ESTOP_FRAME, layout.MARKER_FRAME):
             message = db.get_message_by_name(name)
             self._messages[message.frame_id] = message
             self.channels[message.frame_id] = SensorChannel(name, message.frame_id, {})
         self.imu = self.channels[db.get_message_by_name(layout.IMU_FRAME).frame_id]
         self.bms = self.channels[db.get_message_by_name(layout.BMS_FRAME).frame_id]
         self.estop = self.channels[db.get_message_by_name(layout.ESTOP_FRAME).frame_id]
+        self.marker = self.channels[db.get_message_by_name(layout.MARKER_FRAME).frame_id]
+        # The last decoded code; a frame without one (no code in view) only keeps the marker channel fresh.
+        self.latest_marker: MarkerReading | None = None
+        self.scanner = ScannerChannel(db.get_message_by_name(layout.SCANNER_FRAME))
 
     def handle(self, cob_id: int, data: bytes, now_us: int) -> bool:
+        if cob_id == self.scanner.frame_id:
+            self.scanner.handle(data, now_us)
+            return True
         message = self._messages.get(cob_id)
         if message is None:
             return False
@@ -64,4 +226,7 @@ class SensorFrames:
         channel.values = values
         channel.last_us = now_us
         channel.received += 1
+        if channel is self.marker and values["code_valid"]:
+            self.latest_marker = MarkerReading(int(values["marker_id"]), values["offset_x"], values["offset_y"],
+                                               values["angle"], now_us)
         return True

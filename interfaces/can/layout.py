@@ -38,6 +38,19 @@ COB_HEARTBEAT_BASE = 0x700
 IMU_FRAME = "IMU_DATA"
 BMS_FRAME = "BMS_STATUS"
 ESTOP_FRAME = "ESTOP_STATUS"
+SCANNER_FRAME = "SCANNER_SCAN"  # multiplexed: a header and the range frames of one scan
+MARKER_FRAME = "MARKER_READING"
+LIFT_COMMAND_FRAME = "LIFT_COMMAND"  # onboard -> lift table; the values of its enums: interfaces/can/lift.py
+LIFT_STATUS_FRAME = "LIFT_STATUS"
+
+# What SCANNER_SCAN's signal table cannot say (its CM_ comments say it in words): the packing of a scan,
+# the reserved raw range codes and the status bits.
+SCAN_RANGES_PER_FRAME = 4  # range_0..range_3 of frame_index i are beams 4 (i - 1) .. 4 (i - 1) + 3
+SCAN_MAX_BEAMS = 15 * SCAN_RANGES_PER_FRAME  # frame_index 1..15
+SCAN_RAW_TOO_NEAR = 0  # an echo at the window, or closer than the scanner can measure
+SCAN_RAW_NO_RETURN = 16383  # nothing within range
+SCAN_STATUS_CONTAMINATED = 0x01  # the window is dirty or covered
+SCAN_STATUS_FAULT = 0x02  # the safety outputs (OSSD) are off: the scan must not be used
 
 
 def node_of(cob_id: int) -> tuple[int, int]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import configparser
+import math
 import struct
 from typing import Any
 
@@ -292,3 +293,70 @@ def test_counter_signals_are_one_byte(db: Any) -> None:
     for name in ("IMU_DATA", "BMS_STATUS", "ESTOP_STATUS"):
         counter = db.get_message_by_name(name).get_signal_by_name("counter")
         assert (counter.length, counter.is_signed, counter.minimum, counter.maximum) == (8, False, 0, 255)
+
+
+# -- the scanner and marker-reader frames ---------------------------------------------------------------
+def test_scanner_and_marker_frames_fit_the_id_plan(db: Any) -> None:
+    scanner = db.get_message_by_name(layout.SCANNER_FRAME)
+    marker = db.get_message_by_name(layout.MARKER_FRAME)
+    estop = db.get_message_by_name(layout.ESTOP_FRAME)
+    imu = db.get_message_by_name(layout.IMU_FRAME)
+    assert (scanner.frame_id, scanner.length, scanner.senders) == (0x0A0, 8, ["SCANNER"])
+    assert (marker.frame_id, marker.length, marker.senders) == (0x120, 8, ["MARKER"])
+    assert estop.frame_id < scanner.frame_id < imu.frame_id  # the safety scanner right after the e-stop
+    # no CANopen function of a node this bus has (EMCY 0x081-0x084, PDOs, SDO, heartbeat)
+    for frame_id in (scanner.frame_id, marker.frame_id):
+        assert layout.node_of(frame_id)[1] not in layout.DRIVE_NODE_IDS
+
+
+def test_scanner_frame_is_multiplexed_header_and_range_frames(db: Any) -> None:
+    scanner = db.get_message_by_name(layout.SCANNER_FRAME)
+    assert scanner.is_multiplexed()
+    signals = {s.name: s for s in scanner.signals}
+    mux = signals["frame_index"]
+    assert mux.is_multiplexer and (mux.start, mux.length) == (0, 4)
+    assert signals["scan_tag"].multiplexer_ids is None  # in every frame
+    for name in ("scan_number", "status", "beam_count"):
+        assert signals[name].multiplexer_ids == [0]
+    for k in range(layout.SCAN_RANGES_PER_FRAME):
+        sig = signals[f"range_{k}"]
+        assert sig.multiplexer_ids == list(range(1, 16))
+        assert (sig.start, sig.length, sig.scale, sig.is_signed, sig.unit) == (8 + 14 * k, 14, 0.001, False, "m")
+    assert layout.SCAN_RAW_NO_RETURN == 2**14 - 1
+    assert layout.SCAN_MAX_BEAMS == 15 * layout.SCAN_RANGES_PER_FRAME == signals["beam_count"].maximum
+
+
+def test_scanner_frame_bytes(db: Any) -> None:
+    scanner = db.get_message_by_name(layout.SCANNER_FRAME)
+    header = scanner.encode({"frame_index": 0, "scan_tag": 0x0C, "scan_number": 0x123C, "status": 0x03,
+                             "beam_count": 24})
+    assert header == bytes([0xC0, 0x3C, 0x12, 0x03, 24, 0, 0, 0])
+    ranges = scanner.encode({"frame_index": 2, "scan_tag": 0x0C, "range_0": 1.234, "range_1": 16.383, "range_2": 0.0,
+                             "range_3": 0.001})
+    word = int.from_bytes(ranges, "little")
+    assert word & 0xFF == 0xC2
+    assert [(word >> (8 + 14 * k)) & 0x3FFF for k in range(4)] == [1234, 16383, 0, 1]
+    decoded = scanner.decode(ranges)
+    assert decoded["range_0"] == pytest.approx(1.234) and decoded["frame_index"] == 2
+    assert "scan_number" not in decoded
+
+
+def test_marker_frame_scaling(db: Any) -> None:
+    marker = db.get_message_by_name(layout.MARKER_FRAME)
+    data = marker.encode({"marker_id": 0xBEEF, "offset_x": -0.0001, "offset_y": 0.1023, "code_valid": 1,
+                          "angle": -3.1416, "counter": 200})
+    word = int.from_bytes(data, "little")
+    assert word & 0xFFFF == 0xBEEF
+    assert (word >> 16) & 0x7FF == 0x7FF  # -1 in 11 bits
+    assert (word >> 27) & 0x7FF == 1023
+    assert (word >> 38) & 1 == 1
+    assert (word >> 40) & 0xFFFF == (-31416) & 0xFFFF
+    assert data[7] == 200
+    decoded = marker.decode(data, decode_choices=False)
+    assert decoded["offset_x"] == pytest.approx(-0.0001) and decoded["angle"] == pytest.approx(-3.1416)
+    assert str(marker.decode(data)["code_valid"]) == "decoded"
+    angle = marker.get_signal_by_name("angle")
+    assert angle.maximum > math.pi and angle.minimum < -math.pi  # (-pi, pi] fits
+    assert marker.get_signal_by_name("marker_id").length == 16
+    counter = marker.get_signal_by_name("counter")
+    assert (counter.length, counter.is_signed, counter.minimum, counter.maximum) == (8, False, 0, 255)

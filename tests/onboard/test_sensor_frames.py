@@ -28,13 +28,16 @@ def imu_frame(counter: int, yaw_rate: float = 0.25, accel_x: float = -1.5, accel
 IMU_ID = 0x100
 BMS_ID = 0x110
 ESTOP_ID = 0x090
+SCANNER_ID = 0x0A0
+MARKER_ID = 0x120
 
 
 def test_frame_ids_match_the_dbc() -> None:
     sensors = SensorFrames()
     assert (sensors.imu.frame_id, sensors.bms.frame_id, sensors.estop.frame_id) == (IMU_ID, BMS_ID, ESTOP_ID)
     assert (sensors.imu.name, sensors.bms.name, sensors.estop.name) == ("IMU_DATA", "BMS_STATUS", "ESTOP_STATUS")
-    assert set(sensors.channels) == {IMU_ID, BMS_ID, ESTOP_ID}
+    assert set(sensors.channels) == {IMU_ID, BMS_ID, ESTOP_ID, MARKER_ID}
+    assert (sensors.marker.frame_id, sensors.scanner.frame_id) == (MARKER_ID, SCANNER_ID)
 
 
 def test_imu_frame_decodes_to_scaled_values() -> None:
@@ -151,3 +154,159 @@ def test_estop_node_frames_from_the_firmware_decode() -> None:
     assert estop.received == 100 // rates.ESTOP_PERIOD_MS + 1
     assert (estop.lost, estop.malformed, estop.values["pressed"], estop.last_us) == (0, 0, 1, 100_000)
     assert np.isclose(estop.values["counter"], estop.received - 1)
+
+
+# -- laser scanner: scans assembled from a header and range frames ----------------------------------------
+def scan_frames(number: int, ranges_raw: list[int], status: int = 0) -> list[bytes]:
+    """One scan as the scanner sends it, encoded from the DBC (raw range codes, 1 mm each)."""
+    message = _message(layout.SCANNER_FRAME)
+    tag = number & 0x0F
+    frames = [message.encode({"frame_index": 0, "scan_tag": tag, "scan_number": number, "status": status,
+                              "beam_count": len(ranges_raw)}, scaling=False)]
+    for i in range(0, len(ranges_raw), 4):
+        chunk = ranges_raw[i:i + 4] + [16383] * (4 - len(ranges_raw[i:i + 4]))
+        frames.append(message.encode({"frame_index": i // 4 + 1, "scan_tag": tag, **{f"range_{k}": chunk[k]
+                                                                                     for k in range(4)}},
+                                     scaling=False))
+    return frames
+
+
+RAW_24 = [1000 + 37 * i for i in range(24)]
+
+
+def _feed(sensors: SensorFrames, frames: list[bytes], now_us: int) -> None:
+    for data in frames:
+        assert sensors.handle(SCANNER_ID, data, now_us)
+
+
+def test_a_complete_scan_decodes_to_metres_with_no_returns_as_none() -> None:
+    sensors = SensorFrames()
+    raw = list(RAW_24)
+    raw[3], raw[20], raw[5] = 16383, 16383, 0
+    frames = scan_frames(41, raw)
+    assert len(frames) == 7
+    _feed(sensors, frames[:6], 5_000)
+    assert sensors.scanner.latest_scan is None  # not before its last frame
+    _feed(sensors, frames[6:], 6_000)  # the rest in a later poll (a timed bus spreads a burst)
+    scan = sensors.scanner.latest_scan
+    assert scan is not None
+    assert (scan.scan_number, scan.time_us, scan.status, scan.usable) == (41, 5_000, 0, True)
+    expected = [None if r == 16383 else r / 1000 for r in raw]
+    assert scan.ranges_m == pytest.approx(expected)
+    assert scan.ranges_m[5] == 0.0  # too near to measure: an obstacle, not a gap
+    assert sensors.scanner.received == 1 and sensors.scanner.fresh(6_000)
+    assert not sensors.scanner.fresh(5_000 + 250_001)
+    assert sensors.imu.received == 0 and sensors.marker.received == 0
+
+
+def test_a_beam_count_that_is_not_a_multiple_of_four() -> None:
+    sensors = SensorFrames()
+    frames = scan_frames(0, RAW_24[:22])
+    assert len(frames) == 7
+    _feed(sensors, frames, 0)
+    scan = sensors.scanner.latest_scan
+    assert scan is not None and len(scan.ranges_m) == 22
+    assert scan.ranges_m == pytest.approx([r / 1000 for r in RAW_24[:22]])
+
+
+def test_scan_status_bits() -> None:
+    sensors = SensorFrames()
+    _feed(sensors, scan_frames(1, [0] * 24, status=0x03), 0)
+    scan = sensors.scanner.latest_scan
+    assert scan is not None and scan.contaminated and scan.fault and not scan.usable
+    _feed(sensors, scan_frames(2, RAW_24, status=0x01), 100_000)
+    scan = sensors.scanner.latest_scan
+    assert scan is not None and scan.contaminated and not scan.fault and not scan.usable
+
+
+def test_missing_frames_make_incomplete_scans_and_lost_numbers() -> None:
+    sensors = SensorFrames()
+    scans = [scan_frames(n, RAW_24) for n in range(6)]
+    _feed(sensors, scans[0], 0)
+    _feed(sensors, scans[1][:4] + scans[1][5:], 100_000)  # a range frame lost
+    _feed(sensors, scans[2][1:], 200_000)  # the header lost
+    _feed(sensors, scans[3][:6], 300_000)  # the last frame lost
+    _feed(sensors, scans[4], 400_000)
+    ch = sensors.scanner
+    assert ch.latest_scan is not None and ch.latest_scan.scan_number == 4
+    assert (ch.received, ch.incomplete, ch.lost, ch.malformed) == (2, 3, 3, 0)
+    _feed(sensors, scans[5][:1], 500_000)  # a header alone is not counted until the next scan starts
+    assert ch.incomplete == 3
+    _feed(sensors, scan_frames(6, RAW_24), 600_000)
+    assert (ch.received, ch.incomplete, ch.lost) == (3, 4, 4)
+
+
+def test_scan_numbers_wrap_at_16_bits() -> None:
+    sensors = SensorFrames()
+    _feed(sensors, scan_frames(65534, RAW_24), 0)
+    _feed(sensors, scan_frames(65535, RAW_24[::-1]), 1)
+    _feed(sensors, scan_frames(1, RAW_24), 2)
+    assert (sensors.scanner.received, sensors.scanner.lost) == (3, 1)
+
+
+def test_repeated_and_frozen_scans() -> None:
+    sensors = SensorFrames()
+    first = scan_frames(7, RAW_24)
+    _feed(sensors, first, 0)
+    _feed(sensors, first, 100_000)  # the same scan again: stale, not used, not fresh
+    ch = sensors.scanner
+    assert (ch.received, ch.stale, ch.incomplete, ch.latest_scan.time_us if ch.latest_scan else None) == (1, 1, 0, 0)
+    assert not ch.fresh(300_000)
+    _feed(sensors, scan_frames(8, RAW_24), 300_000)  # a new number over the very same ranges: frozen
+    assert (ch.received, ch.frozen, ch.lost) == (2, 1, 0)
+    _feed(sensors, scan_frames(9, [16383] * 24), 400_000)
+    _feed(sensors, scan_frames(10, [16383] * 24), 500_000)  # an empty hall repeats exactly: not frozen
+    assert (ch.received, ch.frozen) == (4, 1)
+
+
+def test_malformed_scanner_frames_are_counted_and_ignored() -> None:
+    sensors = SensorFrames()
+    message = _message(layout.SCANNER_FRAME)
+    frames = scan_frames(3, RAW_24)
+    assert sensors.handle(SCANNER_ID, frames[0][:7], 0)  # short frame
+    bad_count = bytearray(frames[0])
+    bad_count[4] = 0  # beam_count 0
+    assert sensors.handle(SCANNER_ID, bytes(bad_count), 0)
+    bad_count[4] = 61  # more than 15 range frames can carry
+    assert sensors.handle(SCANNER_ID, bytes(bad_count), 0)
+    bad_tag = message.encode({"frame_index": 0, "scan_tag": 5, "scan_number": 3, "status": 0, "beam_count": 24},
+                             scaling=False)
+    assert sensors.handle(SCANNER_ID, bad_tag, 0)
+    assert sensors.scanner.malformed == 4
+    _feed(sensors, frames[:1], 0)
+    beyond = message.encode({"frame_index": 7, "scan_tag": 3, "range_0": 1, "range_1": 1, "range_2": 1,
+                             "range_3": 1}, scaling=False)  # a seventh range frame for 24 beams
+    _feed(sensors, [beyond], 0)
+    _feed(sensors, frames[1:], 0)
+    ch = sensors.scanner
+    assert ch.malformed == 5 and ch.received == 1 and ch.incomplete == 0
+    assert ch.latest_scan is not None and ch.latest_scan.ranges_m == pytest.approx([r / 1000 for r in RAW_24])
+
+
+# -- floor-marker reader ---------------------------------------------------------------------------------
+def marker_frame(counter: int, marker_id: int = 0, offset_x: float = 0.0, offset_y: float = 0.0, angle: float = 0.0,
+                 code_valid: int = 1) -> bytes:
+    data: bytes = _message(layout.MARKER_FRAME).encode(
+        {"marker_id": marker_id, "offset_x": offset_x, "offset_y": offset_y, "code_valid": code_valid,
+         "angle": angle, "counter": counter})
+    return data
+
+
+def test_marker_readings_decode_and_frames_without_a_code_keep_only_the_channel_fresh() -> None:
+    sensors = SensorFrames()
+    assert sensors.latest_marker is None
+    assert sensors.handle(MARKER_ID, marker_frame(0, 513, -0.0123, 0.0456, -3.1, 1), 20_000)
+    reading = sensors.latest_marker
+    assert reading is not None
+    assert (reading.marker_id, reading.time_us) == (513, 20_000)
+    assert (reading.offset_x_m, reading.offset_y_m, reading.angle_rad) == pytest.approx((-0.0123, 0.0456, -3.1))
+    assert sensors.handle(MARKER_ID, marker_frame(1, code_valid=0), 40_000)
+    assert sensors.latest_marker == reading  # no code in view: the last reading stays, with its time
+    assert sensors.marker.fresh(40_000) and sensors.marker.values["code_valid"] == 0
+    assert sensors.handle(MARKER_ID, marker_frame(1, 77), 60_000)  # a repeated counter: stale, ignored
+    assert sensors.marker.stale == 1 and sensors.latest_marker == reading
+    assert sensors.handle(MARKER_ID, marker_frame(3, 77, 0.001), 80_000)
+    assert sensors.marker.lost == 1
+    assert sensors.latest_marker is not None and sensors.latest_marker.marker_id == 77
+    assert sensors.handle(MARKER_ID, marker_frame(4)[:5], 100_000)
+    assert sensors.marker.malformed == 1
