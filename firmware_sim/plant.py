@@ -10,12 +10,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import pybullet as pb
 
+from firmware_sim.floor_loads import FloorLoads
 from firmware_sim.mecanum_model import ROLLER_DIRECTIONS_BODY, MecanumContactModel, wheel_positions_body
+from firmware_sim.pedestrians import Crowd, Pedestrian
+from firmware_sim.wheel_dynamics import free_wheel_speed_rad_s, rolling_resistance_torque_nm
 from firmware_sim.wheel_port import WheelPort
-from interfaces.layout import Layout
+from interfaces.layout import FrictionZone, Layout
 from interfaces.vehicle import VehicleSpec
 
 GRAVITY_M_S2 = 9.81
@@ -53,6 +57,7 @@ class AgvBody:
         self.model = MecanumContactModel(w.radius_m, w.half_wheelbase_m, w.half_track_m, w.inertia_kg_m2,
                                          c.mass_kg, self.yaw_inertia_kg_m2)
         self._positions = wheel_positions_body(w.half_wheelbase_m, w.half_track_m)
+        self._wheel_reach_m = math.hypot(w.half_wheelbase_m, w.half_track_m)  # no contact lies farther out
         self.wheels = [WheelPort() for _ in range(4)]
         self.friction_coefficient = [w.floor_friction_coefficient] * 4
         self.mass_kg = c.mass_kg
@@ -92,14 +97,17 @@ class AgvBody:
         w = self.spec.wheels
         ports = self.wheels
         locked = tuple(port.brake_engaged for port in ports)
+        rolling_nm = rolling_resistance_torque_nm(w.rolling_resistance_coefficient, self.mass_kg, GRAVITY_M_S2,
+                                                  w.radius_m)
         speeds = [
             0.0 if locked[i] else
-            port.speed_rad_s + dt_s * (port.motor_torque_nm - w.viscous_friction_nm_s * port.speed_rad_s)
-            / w.inertia_kg_m2
+            free_wheel_speed_rad_s(port.speed_rad_s, port.motor_torque_nm, dt_s, w.inertia_kg_m2,
+                                   w.viscous_friction_nm_s, rolling_nm)
             for i, port in enumerate(ports)
         ]
         normal_n = self.mass_kg * GRAVITY_M_S2 / 4.0
-        mu = self.friction_coefficient
+        c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
+        mu = self.friction_coefficient if not self.plant.friction_zones else self._friction_under_wheels(c, s)
         limits = (mu[0] * normal_n * dt_s, mu[1] * normal_n * dt_s, mu[2] * normal_n * dt_s, mu[3] * normal_n * dt_s)
         model = self.model
         speeds4 = (speeds[0], speeds[1], speeds[2], speeds[3])
@@ -118,11 +126,23 @@ class AgvBody:
             fx += ux * force
             fy += uy * force
             torque_z += (px * uy - py * ux) * force
-        c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
         cid = self.plant.client
         pb.applyExternalForce(self.body_id, -1, [c * fx - s * fy, s * fx + c * fy, 0.0],
                               [self.x_m, self.y_m, self._z_m], pb.WORLD_FRAME, physicsClientId=cid)
         pb.applyExternalTorque(self.body_id, -1, [0.0, 0.0, torque_z], pb.WORLD_FRAME, physicsClientId=cid)
+
+    def _friction_under_wheels(self, c: float, s: float) -> list[float]:
+        """The floor's coefficient under each wheel's contact point, from the pose at the step's start;
+        outside every zone a wheel keeps its own `friction_coefficient`."""
+        x, y, base, reach = self.x_m, self.y_m, self.friction_coefficient, self._wheel_reach_m
+        for z in self.plant.friction_zones:  # most steps no zone is near: one cheap pass, no per-wheel lookup
+            if z.x_min_m - reach <= x <= z.x_max_m + reach and z.y_min_m - reach <= y <= z.y_max_m + reach:
+                break
+        else:
+            return base
+        friction_at = self.plant.friction_at
+        return [friction_at(x + c * px - s * py, y + s * px + c * py, base[i])
+                for i, (px, py) in enumerate(self._positions)]
 
     def after_step(self, dt_s: float) -> None:
         x0, y0 = self.x_m, self.y_m
@@ -132,6 +152,32 @@ class AgvBody:
         ax, ay = (self.velocity_world[0] - v0x) / dt_s, (self.velocity_world[1] - v0y) / dt_s
         c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
         self._accel_body = (c * ax + s * ay, -s * ax + c * ay)
+
+    # -- payload ----------------------------------------------------------------------------------
+    @property
+    def payload_kg(self) -> float:
+        return self.mass_kg - self.spec.chassis.mass_kg
+
+    def set_payload_mass(self, mass_kg: float) -> None:
+        """The chassis now carries `mass_kg` (0: unloaded): the lift raised or set down a load.
+
+        The load is modelled as a uniform box of the chassis footprint centred on the chassis, so the
+        combined body keeps the chassis' box inertia formula with the total mass. That it sits higher
+        (a raised centre of mass) is ignored: this plant has no pitch, roll or load transfer. Three
+        places follow the mass: PyBullet's base (mass and inertia), `mass_kg` (the wheels' normal
+        forces, hence their friction limits) and the contact model's chassis mass and yaw inertia."""
+        if mass_kg < 0.0:
+            raise ValueError(f"a payload cannot weigh {mass_kg} kg")
+        c = self.spec.chassis
+        total = c.mass_kg + mass_kg
+        length2, width2, height2 = c.length_m**2, c.width_m**2, c.height_m**2
+        inertia = (total * (width2 + height2) / 12.0, total * (length2 + height2) / 12.0,
+                   total * (length2 + width2) / 12.0)
+        pb.changeDynamics(self.body_id, -1, mass=total, localInertiaDiagonal=list(inertia),
+                          physicsClientId=self.plant.client)
+        self.mass_kg = total
+        self.yaw_inertia_kg_m2 = inertia[2]
+        self.model.set_mass(total, self.yaw_inertia_kg_m2)
 
 
 class Plant:
@@ -153,10 +199,41 @@ class Plant:
             sx, sy = shelf.size_xy_m
             self._static_box((shelf.center_xy_m[0], shelf.center_xy_m[1], shelf.height_m / 2),
                              (sx / 2, sy / 2, shelf.height_m / 2), shelf.yaw_rad, f"shelf {shelf.shelf_id}")
+        for station in layout.stations:
+            sx, sy = station.size_xy_m
+            self._static_box((station.center_xy_m[0], station.center_xy_m[1], station.height_m / 2),
+                             (sx / 2, sy / 2, station.height_m / 2), station.yaw_rad, f"station {station.station_id}")
+        # Floor patches with their own coefficient; a bench may add or remove some while it runs.
+        self.friction_zones: list[FrictionZone] = list(layout.friction_zones)
         self.agvs: dict[str, AgvBody] = {}
         self.time_s = 0.0
         self.steps = 0
         self.collisions: list[CollisionEvent] = []
+        self.crowd: Crowd | None = None
+        self._pedestrian_bodies: dict[int, Pedestrian] = {}
+        self._crowd_every_steps = 1
+
+    def add_friction_zone(self, zone: FrictionZone) -> None:
+        """Lay a patch on the floor (e.g. a spill injected during a run); it lies over the earlier ones."""
+        if any(z.zone_id == zone.zone_id for z in self.friction_zones):
+            raise ValueError(f"a friction zone named {zone.zone_id!r} is already on the floor")
+        self.friction_zones.append(zone)
+
+    def remove_friction_zone(self, zone_id: str) -> None:
+        for i, zone in enumerate(self.friction_zones):
+            if zone.zone_id == zone_id:
+                del self.friction_zones[i]
+                return
+        raise ValueError(f"no friction zone named {zone_id!r} on the floor "
+                         f"(there are {[z.zone_id for z in self.friction_zones]})")
+
+    def friction_at(self, x_m: float, y_m: float, default: float) -> float:
+        """The roller-floor coefficient at a floor point: that of the last zone in `friction_zones`
+        containing it (the one laid last lies on top), else `default` (the vehicle's own)."""
+        for zone in reversed(self.friction_zones):
+            if zone.contains(x_m, y_m):
+                return zone.friction_coefficient
+        return default
 
     def _static_box(self, center: tuple[float, float, float], half: tuple[float, float, float], yaw_rad: float,
                     name: str) -> int:
@@ -184,10 +261,40 @@ class Plant:
         self.names[agv.body_id] = name
         return agv
 
+    def add_pedestrians(self, crowd: Crowd) -> None:
+        """Puts a crowd's pedestrians in the world as upright cylinders the plant moves every
+        `crowd.params.step_period_s` (a whole number of physics steps); add the AGVs first, so that nobody
+        starts inside one. Each is kinematic (mass 0, moved by position only): an AGV that runs into a
+        person stops as at a post, a person walking into a braked AGV stops against it rather than shoving
+        it, and no contact can launch a person through a wall (static against static never collides; the
+        crowd keeps people out of obstacles and vehicles itself)."""
+        if self.crowd is not None:
+            raise ValueError("the plant already has a crowd")
+        crowd.make_room_for(tuple(self.agvs.values()))
+        self.crowd = crowd
+        self._crowd_every_steps = max(1, round(crowd.params.step_period_s / self.dt_s))
+        p, cid = crowd.params, self.client
+        shape = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=p.body_radius_m, height=p.height_m,
+                                        physicsClientId=cid)
+        for ped in crowd.pedestrians:
+            x, y = ped.position_m
+            body = int(pb.createMultiBody(0.0, shape, basePosition=[x, y, p.height_m / 2], physicsClientId=cid))
+            self.names[body] = ped.name
+            self._pedestrian_bodies[body] = ped
+
+    def _step_crowd(self, crowd: Crowd) -> None:
+        crowd.step(self._crowd_every_steps * self.dt_s, tuple(self.agvs.values()))
+        z_m, cid = crowd.params.height_m / 2, self.client
+        for body, ped in self._pedestrian_bodies.items():
+            x, y = ped.position_m
+            pb.resetBasePositionAndOrientation(body, [x, y, z_m], [0.0, 0.0, 0.0, 1.0], physicsClientId=cid)
+
     def step(self) -> None:
         dt = self.dt_s
         self.steps += 1
         self.time_s = self.steps * dt
+        if self.crowd is not None and (self.steps - 1) % self._crowd_every_steps == 0:
+            self._step_crowd(self.crowd)  # at 50 Hz, before the physics step, from the AGVs' last state
         for agv in self.agvs.values():
             agv.apply_wheel_forces(dt, round(self.time_s * 1e6))
         pb.stepSimulation(physicsClientId=self.client)
@@ -208,9 +315,12 @@ class Plant:
                 if other in agv.in_contact_with:
                     continue
                 other_agv = self.agvs.get(self.names.get(other, ""))
-                # The impact speed: velocities before the step whose contact solver stopped the bodies.
+                pedestrian = self._pedestrian_bodies.get(other)
+                # The impact speed: velocities before the step whose contact solver stopped the bodies
+                # (a pedestrian's: before the crowd stopped it at the AGV).
                 v_self = agv.velocity_before_step_world
-                v_other = other_agv.velocity_before_step_world if other_agv is not None else (0.0, 0.0)
+                v_other = (other_agv.velocity_before_step_world if other_agv is not None else
+                           pedestrian.approach_velocity_m_s if pedestrian is not None else (0.0, 0.0))
                 rel = math.hypot(v_self[0] - v_other[0], v_self[1] - v_other[1])
                 # A contact between two AGVs is one event, recorded by the first of the pair.
                 if other_agv is None or agv.name < other_agv.name:
@@ -220,3 +330,28 @@ class Plant:
     def close(self) -> None:
         if pb.isConnected(self.client):
             pb.disconnect(self.client)
+
+    # -- loads on the floor --------------------------------------------------------------------------
+    @cached_property
+    def floor_loads(self) -> FloorLoads:
+        """Racks standing on the floor, without PyBullet bodies (firmware_sim/floor_loads.py)."""
+        return FloorLoads()
+
+    def place_load(self, x_m: float, y_m: float, mass_kg: float) -> int:
+        """A load of `mass_kg` appears on the floor at (x, y), e.g. at a task's source node; its id."""
+        return self.floor_loads.place(x_m, y_m, mass_kg)
+
+    def take_load_at(self, x_m: float, y_m: float, radius_m: float) -> tuple[int, float] | None:
+        """A lift takes the nearest load within `radius_m` off the floor: (id, mass kg), or None."""
+        return self.floor_loads.take_at(x_m, y_m, radius_m)
+
+    def put_load(self, load_id: int, mass_kg: float, x_m: float, y_m: float) -> None:
+        """A lift sets a carried load down at (x, y)."""
+        self.floor_loads.put(load_id, mass_kg, x_m, y_m)
+
+    def cast_rays(self, starts_m: list[list[float]], ends_m: list[list[float]]) -> list[tuple[int, float]]:
+        """Segments start -> end (world frame) tested against every body in one `rayTestBatch` call
+        (single-threaded: the order of the results must not depend on a thread pool). Returns, per ray,
+        (id of the first body hit or -1, hit fraction of the segment; 1.0 without a hit)."""
+        hits = pb.rayTestBatch(starts_m, ends_m, numThreads=1, physicsClientId=self.client)
+        return [(int(h[0]), float(h[2])) for h in hits]

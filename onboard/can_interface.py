@@ -25,6 +25,10 @@ class CanInterface:
     def route_to(self, master: CanopenMaster, sensors: SensorFrames) -> None:
         self._handlers = [master.handle, sensors.handle]
 
+    def add_route(self, handler: Callable[[int, bytes, int], bool]) -> None:
+        """A further decoder (e.g. the lift's), asked after those of `route_to`; call it after `route_to`."""
+        self._handlers.append(handler)
+
     def send(self, cob_id: int, data: bytes) -> None:
         try:
             self.bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False, check=False))

@@ -3,12 +3,19 @@ node actions, cancellation (§6.6.3), and the nodeStates / edgeStates / actionSt
 
 It decides what the vehicle should do next; it does not drive. The navigation group asks it for the
 nodes up to the next stop, tells it when a node is traversed, and steps running actions.
+
+Actions end in one of two ways. On a vehicle with a load-handling device (a `LoadDevice`, e.g. the
+lift table's `onboard.load_handler.LoadHandler`), pick and drop are handed to the device when they
+start and end FINISHED or FAILED when it says so, with its result description; their `duration`
+parameter is then ignored. Every other action, and pick and drop on a vehicle without such a device,
+finishes after its `duration` parameter or its default duration.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 from interfaces.vda5050 import (
     Action,
@@ -29,9 +36,31 @@ from interfaces.vda5050 import (
 
 DEFAULT_ACTION_DURATION_S = {actions.PICK: 2.0, actions.DROP: 2.0}
 NODE_ACTIONS = frozenset(DEFAULT_ACTION_DURATION_S)
+LOAD_ACTIONS = frozenset({actions.PICK, actions.DROP})  # what a load-handling device executes
 _DONE = (ActionStatus.FINISHED, ActionStatus.FAILED)
 DEFAULT_DEVIATION_XY_M = 0.1
 DEFAULT_DEVIATION_THETA_RAD = 0.2
+
+
+@dataclass(frozen=True)
+class ActionOutcome:
+    action_id: str
+    succeeded: bool
+    description: str  # the action state's resultDescription
+
+
+class LoadDevice(Protocol):
+    """Executes pick and drop; one call to `step` per navigation cycle while the vehicle may act."""
+
+    def begin(self, action_id: str, action_type: str, node_id: str, now_us: int) -> None: ...
+
+    def step(self, now_us: int) -> list[ActionOutcome]:
+        """The actions that ended since the last call."""
+        ...
+
+    def cancel(self) -> None:
+        """Forget every action begun."""
+        ...
 
 
 @dataclass
@@ -39,6 +68,7 @@ class _RunningAction:
     action: Action
     node_id: str
     ends_us: int
+    on_device: bool = False
 
 
 def _duration_s(action: Action) -> float:
@@ -69,8 +99,9 @@ def within_deviation(node: Node, x_m: float, y_m: float, yaw_rad: float) -> bool
 
 
 class OrderExecutor:
-    def __init__(self, map_id: str, last_node_id: str = "") -> None:
+    def __init__(self, map_id: str, last_node_id: str = "", load_device: LoadDevice | None = None) -> None:
         self.map_id = map_id
+        self.load_device = load_device
         self.order_id = ""
         self.order_update_id = 0
         self.last_node_id = last_node_id
@@ -226,20 +257,33 @@ class OrderExecutor:
             state = self.action_states[action.action_id]
             if state.action_status is ActionStatus.WAITING:
                 state.action_status = ActionStatus.RUNNING
-                self._running.append(_RunningAction(action, node.node_id, now_us + round(_duration_s(action) * 1e6)))
+                device = self.load_device if action.action_type in LOAD_ACTIONS else None
+                if device is not None:
+                    device.begin(action.action_id, action.action_type, node.node_id, now_us)
+                self._running.append(_RunningAction(action, node.node_id, now_us + round(_duration_s(action) * 1e6),
+                                                    device is not None))
         self.events += 1
 
     def step(self, now_us: int) -> None:
-        """Finish actions whose time has come."""
+        """Finish actions whose time has come, and those the load device reports ended."""
+        outcomes = {o.action_id: o for o in self.load_device.step(now_us)} if self.load_device is not None else {}
         still: list[_RunningAction] = []
         for run in self._running:
-            if now_us >= run.ends_us:
-                state = self.action_states[run.action.action_id]
+            state = self.action_states[run.action.action_id]
+            if run.on_device:
+                outcome = outcomes.get(run.action.action_id)
+                if outcome is None:
+                    still.append(run)
+                    continue
+                state.action_status = ActionStatus.FINISHED if outcome.succeeded else ActionStatus.FAILED
+                state.result_description = outcome.description
+            elif now_us >= run.ends_us:
                 state.action_status = ActionStatus.FINISHED
                 state.result_description = f"{run.action.action_type} done at {run.node_id}"
-                self.events += 1
             else:
                 still.append(run)
+                continue
+            self.events += 1
         self._running = still
 
     def cancel(self, cancel_action_id: str, now_us: int) -> Error | None:
@@ -253,6 +297,8 @@ class OrderExecutor:
                 state.action_status = ActionStatus.FAILED
                 state.result_description = "cancelled by cancelOrder"
         self._running = []
+        if self.load_device is not None:
+            self.load_device.cancel()
         self.nodes = []
         self.edges = []
         self.events += 1

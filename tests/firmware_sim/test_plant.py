@@ -335,3 +335,75 @@ def test_vehicle_firmware_drives_the_plant_over_can(plant: Plant, spec: VehicleS
         master.shutdown()
         firmware.close()
         LockstepCanChannel.remove(channel)
+
+
+# -- payload and loads on the floor --------------------------------------------------------------------
+def _speed_after(agv: AgvBody, plant: Plant, torque_nm: float, seconds: float) -> float:
+    _drive(agv, [torque_nm] * 4)
+    _run(plant, seconds)
+    return agv.twist_body[0]
+
+
+def test_payload_slows_the_acceleration_by_the_effective_mass_ratio(new_plant: Callable[[], Plant],
+                                                                     spec: VehicleSpec) -> None:
+    """Same torques from rest: a = (4 tau / r - c_rr m g) / (m + 4 I / r^2). The rollers make each wheel's
+    inertia act on the chassis too (4 I / r^2); rolling resistance, where the vehicle has it, grows with
+    the weight on the wheels. Viscous wheel friction, small at these speeds, is left out."""
+    payload_kg, torque_nm = 40.0, 6.0
+    bare = new_plant().add_agv("bare", spec, 3.0, 3.0, 0.0)
+    loaded = new_plant().add_agv("loaded", spec, 3.0, 3.0, 0.0)
+    loaded.set_payload_mass(payload_kg)
+    v_bare = _speed_after(bare, bare.plant, torque_nm, 0.3)
+    v_loaded = _speed_after(loaded, loaded.plant, torque_nm, 0.3)
+    w = spec.wheels
+    c_rr = float(getattr(w, "rolling_resistance_coefficient", 0.0))
+
+    def accel(mass_kg: float) -> float:
+        reflected_kg = 4.0 * w.inertia_kg_m2 / w.radius_m**2
+        return (4.0 * torque_nm / w.radius_m - c_rr * mass_kg * 9.81) / (mass_kg + reflected_kg)
+
+    m = spec.chassis.mass_kg
+    assert v_loaded / v_bare == pytest.approx(accel(m + payload_kg) / accel(m), rel=0.03)
+    assert v_loaded / v_bare < 0.85  # clearly slower, not within the tolerance of the bare chassis
+
+
+def test_set_payload_mass_updates_pybullet_the_normal_forces_and_the_contact_model(plant: Plant,
+                                                                                     spec: VehicleSpec) -> None:
+    agv = plant.add_agv("agv1", spec, 3.0, 3.0, 0.0)
+    c = spec.chassis
+    bare_inertia = agv.yaw_inertia_kg_m2
+    agv.set_payload_mass(60.0)
+    assert agv.mass_kg == pytest.approx(c.mass_kg + 60.0) and agv.payload_kg == pytest.approx(60.0)
+    mass, _, inertia = pb.getDynamicsInfo(agv.body_id, -1, physicsClientId=plant.client)[:3]
+    assert mass == pytest.approx(c.mass_kg + 60.0)
+    # a uniform box of the chassis footprint: the chassis' box inertia with the total mass
+    assert inertia[2] == pytest.approx((c.mass_kg + 60.0) * (c.length_m**2 + c.width_m**2) / 12.0)
+    assert agv.yaw_inertia_kg_m2 == pytest.approx(bare_inertia * (c.mass_kg + 60.0) / c.mass_kg)
+    agv.set_payload_mass(0.0)
+    assert agv.mass_kg == c.mass_kg and agv.payload_kg == 0.0
+    assert agv.yaw_inertia_kg_m2 == pytest.approx(bare_inertia)
+    with pytest.raises(ValueError, match="cannot weigh"):
+        agv.set_payload_mass(-1.0)
+
+
+def test_a_bare_chassis_after_unloading_drives_as_before(new_plant: Callable[[], Plant], spec: VehicleSpec) -> None:
+    never = new_plant().add_agv("never", spec, 3.0, 3.0, 0.0)
+    unloaded = new_plant().add_agv("unloaded", spec, 3.0, 3.0, 0.0)
+    unloaded.set_payload_mass(80.0)
+    unloaded.set_payload_mass(0.0)
+    assert _speed_after(unloaded, unloaded.plant, 3.0, 0.5) == pytest.approx(_speed_after(never, never.plant, 3.0, 0.5),
+                                                                              rel=1e-9)
+
+
+def test_loads_are_taken_nearest_first_within_the_radius_and_put_down_again(plant: Plant) -> None:
+    far = plant.place_load(5.0, 5.0, 30.0)
+    near = plant.place_load(2.05, 1.0, 40.0)
+    assert near != far
+    assert plant.take_load_at(2.0, 1.2, 0.15) is None  # 0.21 m away
+    assert plant.take_load_at(2.0, 1.0, 0.15) == (near, 40.0)
+    assert plant.take_load_at(2.0, 1.0, 0.15) is None  # it is on the lift now
+    plant.put_load(near, 40.0, 8.0, 2.0)
+    assert plant.take_load_at(8.0, 2.0, 0.15) == (near, 40.0)
+    assert set(plant.floor_loads.on_floor) == {far}
+    with pytest.raises(ValueError, match="already on the floor"):
+        plant.put_load(far, 30.0, 1.0, 1.0)

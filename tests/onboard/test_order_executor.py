@@ -27,6 +27,7 @@ from interfaces.vda5050 import (
 from onboard.order_executor import (
     DEFAULT_DEVIATION_THETA_RAD,
     DEFAULT_DEVIATION_XY_M,
+    ActionOutcome,
     OrderExecutor,
     within_deviation,
 )
@@ -414,3 +415,74 @@ def test_zero_deviation_means_the_vehicles_normal_tolerance() -> None:
     ex = OrderExecutor(MAP)
     assert ex.receive_order(order("o1", 0, "AB", A={"position": NodePosition(0.0, 0.0, MAP, allowed_deviation_xy=0.0)}),
                             0.002, -0.001, 0.0, T0)
+
+
+# -- pick and drop on a load-handling device ------------------------------------------------------------
+class FakeLoadDevice:
+    """A LoadDevice whose outcomes the test decides."""
+
+    def __init__(self) -> None:
+        self.begun: list[tuple[str, str, str, int]] = []
+        self.pending: list[ActionOutcome] = []
+        self.steps = 0
+        self.cancelled = 0
+
+    def begin(self, action_id: str, action_type: str, node_id: str, now_us: int) -> None:
+        self.begun.append((action_id, action_type, node_id, now_us))
+
+    def step(self, now_us: int) -> list[ActionOutcome]:
+        self.steps += 1
+        out, self.pending = self.pending, []
+        return out
+
+    def cancel(self) -> None:
+        self.cancelled += 1
+
+
+def test_pick_and_drop_go_to_the_load_device_and_end_as_it_reports() -> None:
+    device = FakeLoadDevice()
+    ex = OrderExecutor(MAP, load_device=device)
+    o = order("o1", 0, "ABC",
+              node_actions={"B": [pick("pick-B", 1.0)], "C": [pick("drop-C", action_type=actions.DROP)]})
+    accept(ex, o)
+    ex.traverse(o.nodes[1], T0 + 5)
+    assert device.begun == [("pick-B", actions.PICK, "B", T0 + 5)]
+    ex.step(T0 + 60_000_000)  # far past its duration: the device decides, not the clock
+    assert ex.action_states["pick-B"].action_status == ActionStatus.RUNNING and ex.blocking
+    events = ex.events
+    device.pending = [ActionOutcome("pick-B", True, "picked 40.0 kg at B")]
+    ex.step(T0 + 60_050_000)
+    state = ex.action_states["pick-B"]
+    assert (state.action_status, state.result_description) == (ActionStatus.FINISHED, "picked 40.0 kg at B")
+    assert not ex.blocking and ex.events == events + 1
+    ex.traverse(o.nodes[2], T0 + 70_000_000)
+    assert device.begun[-1] == ("drop-C", actions.DROP, "C", T0 + 70_000_000)
+    device.pending = [ActionOutcome("drop-C", False, "drop at C: lift fault overload")]
+    ex.step(T0 + 70_050_000)
+    state = ex.action_states["drop-C"]
+    assert (state.action_status, state.result_description) == (ActionStatus.FAILED, "drop at C: lift fault overload")
+    assert not ex.active
+
+
+def test_the_executor_steps_the_device_every_cycle_and_cancel_cancels_it() -> None:
+    device = FakeLoadDevice()
+    ex = OrderExecutor(MAP, load_device=device)
+    accept(ex, order("o1", 0, "AB", node_actions={"A": [pick("pick-A")]}))
+    ex.step(T0)
+    ex.step(T0 + 50_000)
+    assert device.steps == 2
+    assert ex.cancel("c1", T0 + 60_000) is None
+    assert device.cancelled == 1
+    assert ex.action_states["pick-A"].action_status == ActionStatus.FAILED
+    device.pending = [ActionOutcome("pick-A", True, "too late")]  # a stale report after the cancel changes nothing
+    ex.step(T0 + 100_000)
+    assert ex.action_states["pick-A"].action_status == ActionStatus.FAILED
+
+
+def test_without_a_load_device_pick_and_drop_keep_their_duration() -> None:
+    ex = OrderExecutor(MAP)
+    both = [pick("pick-A", 0.5), pick("drop-A", 0.5, action_type=actions.DROP)]
+    accept(ex, order("o1", 0, "AB", node_actions={"A": both}))
+    ex.step(T0 + 500_000)
+    assert [ex.action_states[a].result_description for a in ("pick-A", "drop-A")] == ["pick done at A",
+                                                                                       "drop done at A"]
