@@ -1,5 +1,5 @@
-"""The run folder of a SIL run: summary.json, the scenario it ran, trajectories and the path plot,
-and the summary table printed for a person."""
+"""The run folder of a SIL run: summary.json, the scenario it ran, the run log (events.jsonl),
+trajectories and the path plot, and the summary table printed for a person."""
 
 from __future__ import annotations
 
@@ -28,6 +28,7 @@ def write_run_folder(bench: SilBench, summary: dict[str, Any], out_dir: Path) ->
     scenario_path.write_text(bench.scenario.text, encoding="utf-8")
     written.append(scenario_path)
     written.append(_write_trajectories(bench, out_dir / "trajectories.csv"))
+    written.append(bench.log.write_jsonl(out_dir / "events.jsonl"))
     written.append(plot_paths(bench, out_dir / "paths.png"))
     return written
 
@@ -116,6 +117,14 @@ def summary_table(summary: dict[str, Any]) -> str:
     ]
     width = max(len(k) for k, _ in rows)
     lines = [f"  {k.ljust(width)}  {v}" for k, v in rows]
+    for fault in summary.get("faults", []):
+        lines.append(f"  fault {fault['label']}: {fault['detail']}")
+        first = [f"onboard +{fault['first_onboard_reaction_s']:.3f} s" if fault["first_onboard_reaction_s"] is not None
+                 else "onboard: no reaction",
+                 f"fleet +{fault['first_fleet_reaction_s']:.3f} s" if fault["first_fleet_reaction_s"] is not None
+                 else "fleet: no reaction"]
+        lines.append(f"    first reactions: {', '.join(first)}")
+        lines.extend(f"    {r}" for r in fault["reactions"][:4])
     return "\n".join([f"SIL run '{summary['scenario']}', seed {summary['seed']}", *lines])
 
 

@@ -32,6 +32,7 @@ LAYOUTS_DIR = PACKAGE_DIR / "layouts"
 SCENARIOS_DIR = PACKAGE_DIR / "scenarios"
 DEFAULT_SCENARIO = SCENARIOS_DIR / "default.yaml"
 CAN_BITRATES_KBIT_S = (500, 1000)
+DEFAULT_CAN_BITRATE_BIT_S = 1_000_000  # each AGV's bus is timed (hil/can_bus_model.py) at this bitrate
 DEFAULT_PAYLOAD_KG = 40.0  # a full tote rack
 MAX_PEDESTRIANS = 50
 
@@ -63,7 +64,7 @@ class Scenario:
     tasks: tuple[TaskSpec, ...]
     text: str  # the file as read, written into the run folder
     pedestrians: int = 0
-    can_bitrate_bit_s: int = 1_000_000
+    can_bitrate_bit_s: int = DEFAULT_CAN_BITRATE_BIT_S
     scanner_range_noise_m: float | None = None  # None: the vehicle file's
     faults: tuple[FaultSpec, ...] = ()
 
@@ -73,6 +74,15 @@ def _resolve(value: str, base: Path, library: Path) -> Path:
     if candidate.suffix:
         return candidate if candidate.is_absolute() else (base / candidate).resolve()
     return library / f"{value}.yaml"
+
+
+def resolve_layout(value: str) -> Path:
+    """A layout given as a person types it: a name in hil/layouts/ (`warehouse_a`) or a file path
+    (relative to the working directory)."""
+    path = _resolve(value, Path.cwd(), LAYOUTS_DIR)
+    if not path.is_file():
+        raise ConfigError(value, "", f"is not a layout name in {LAYOUTS_DIR} nor a layout file ({path} is missing)")
+    return path
 
 
 def load_scenario(path: Path = DEFAULT_SCENARIO) -> Scenario:
@@ -131,7 +141,7 @@ def scenario_from_fields(f: Fields, path: Path) -> Scenario:
     crowd.reject_unknown({"count"})
     can_bus = f.mapping("can", {})
     can_bus.reject_unknown({"bitrate_kbit_s"})
-    bitrate_kbit_s = can_bus.integer("bitrate_kbit_s", 1000)
+    bitrate_kbit_s = can_bus.integer("bitrate_kbit_s", DEFAULT_CAN_BITRATE_BIT_S // 1000)
     if bitrate_kbit_s not in CAN_BITRATES_KBIT_S:
         raise can_bus.error("bitrate_kbit_s", f"one of {list(CAN_BITRATES_KBIT_S)}", bitrate_kbit_s)
     sensors = f.mapping("sensors", {})

@@ -22,12 +22,15 @@ import can
 import numpy as np
 import zenoh
 
+from firmware_sim.pedestrians import Crowd
 from firmware_sim.plant import Plant
 from firmware_sim.vehicle_firmware import VehicleFirmware
 from fleet_manager.manager import FleetManager
 from fleet_manager.task_store import TaskState, TaskStore
+from hil.fault_injector import FaultInjector
 from hil.lockstep_can import LockstepCanChannel
 from hil.lockstep_transport import LockstepLedger, LockstepTransport, PeerLostError
+from hil.run_log import ReactionMonitor, RunLog
 from hil.scenario import Scenario
 from hil.scheduler import LockstepScheduler
 from hil.sim_clock import SimClock
@@ -36,6 +39,7 @@ from interfaces.vda5050 import Topic, topic_key
 from interfaces.zenoh_transport import free_loopback_endpoint, open_session
 from onboard.vehicle_computer import OnboardComputer, OnboardConfig
 
+CROWD_SEED_TAG = 0xC0D  # mixed into the scenario seed for the pedestrians' stream
 SAMPLE_PERIOD_US = 100_000  # ground truth and estimate are logged at 10 Hz
 ROUTE_WAIT_S = 10.0  # Zenoh declarations must propagate before the run starts
 
@@ -74,12 +78,24 @@ class SilBench:
         self._fleet_transport = LockstepTransport(fleet_session, self.ledger)
         self.fleet = FleetManager(scenario.layout, TaskStore(db_path), self._fleet_transport, self.clock)
         self.agvs: list[AgvRig] = []
+        self.log = RunLog()
+        self.monitor = ReactionMonitor(self.log, self.plant)
         seeds = np.random.SeedSequence(self.seed).spawn(len(scenario.agvs))
         run_tag = uuid.uuid4().hex[:8]  # channel names are process-global: keep two benches apart
         for placement, agv_seed in zip(scenario.agvs, seeds, strict=True):
             self.agvs.append(self._build_agv(placement.serial_number, placement.start_node, agv_seed, run_tag))
+        self.crowd: Crowd | None = None
+        walkers = scenario.pedestrians
+        if walkers == 0 and any(f.fault == "pedestrian_step_in" for f in scenario.faults):
+            walkers = 1  # the fault needs someone to step in
+        if walkers:
+            # Its own seed stream: adding pedestrians leaves every AGV's sensor noise as it was.
+            crowd_rng = np.random.default_rng(np.random.SeedSequence([self.seed, CROWD_SEED_TAG]))
+            self.crowd = Crowd(scenario.layout, crowd_rng, walkers)
+            self.plant.add_pedestrians(self.crowd)
         self._wait_for_routes()
         self._released = 0
+        self.injector = FaultInjector(self, scenario.faults, self.log)
         self._schedule()
         self.wall_time_s = 0.0
         self.ended_by = "not run"
@@ -95,14 +111,20 @@ class SilBench:
         node = sc.layout.nodes[start_node]
         body = self.plant.add_agv(serial, sc.vehicle, node.x_m, node.y_m, node.theta_rad)
         channel_name = f"{run_tag}-{serial}"
-        channel = LockstepCanChannel.get(channel_name, self.clock.now_s)
-        firmware = VehicleFirmware(can.Bus(interface="agv_lockstep", channel=channel_name), body, sc.vehicle, seed)
+        channel = LockstepCanChannel.get(channel_name, self.clock.now_s, time_us_source=self.clock.now_us,
+                                         bitrate_bit_s=sc.can_bitrate_bit_s)
+        firmware = VehicleFirmware(can.Bus(interface="agv_lockstep", channel=channel_name), body, sc.vehicle, seed,
+                                   scanner_range_noise_m=sc.scanner_range_noise_m)
         session = self._open([free_loopback_endpoint()], [self.fleet_endpoint])
         config = OnboardConfig(
             manufacturer=sc.vehicle.manufacturer, serial_number=serial, map_id=sc.layout.map_id,
             start_x_m=node.x_m, start_y_m=node.y_m, start_yaw_rad=node.theta_rad, start_node_id=start_node,
+            floor_markers=sc.layout.markers,
         )
-        computer = OnboardComputer(sc.vehicle, config, can.Bus(interface="agv_lockstep", channel=channel_name),
+        # The onboard computer's controller sends in FIFO order, as Linux SocketCAN does: its RPDOs go out
+        # before the SYNC that latches them, whatever their identifiers.
+        onboard_bus = can.Bus(interface="agv_lockstep", channel=channel_name, tx_order="fifo")
+        computer = OnboardComputer(sc.vehicle, config, onboard_bus,
                                    LockstepTransport(session, self.ledger), self.clock)
         return AgvRig(serial, channel, firmware, computer, session)
 
@@ -140,12 +162,29 @@ class SilBench:
         add("fleet_manager", "bench", self._release_tasks)
         add("fleet_manager", "fleet", lambda _t: self.fleet.step())
         add("fleet_manager", "bench", self._sample)
+        add("fleet_manager", "bench", lambda t: self.monitor.watch_fleet(self.fleet, t))
+        if self.scenario.faults:
+            # Ahead of the firmware in each 1 ms tick: a fault due at t acts on what the nodes do at t.
+            add("device_firmware", "bench.faults", self.injector.step)
         for rig in self.agvs:
             c = rig.computer
             for group in ("fleet_link", "wheel_loop", "estimation", "navigation", "motion"):
                 add(group, f"{rig.serial}.onboard", _runner(c, group))
             add("device_firmware", f"{rig.serial}.firmware", rig.firmware.step)
+        add("estimation", "bench", lambda t: self.monitor.watch_onboard(self.agvs, t))
         add("physics", "plant", lambda _t: self.plant.step())
+        add("physics", "bench", lambda _t: self.monitor.watch_plant())
+
+    def crowd_for_faults(self) -> Crowd:
+        if self.crowd is None:
+            raise RuntimeError("this bench has no pedestrians")  # the constructor adds one for such faults
+        return self.crowd
+
+    def rig(self, serial: str) -> AgvRig:
+        for rig in self.agvs:
+            if rig.serial == serial:
+                return rig
+        raise KeyError(f"no AGV {serial!r} on this bench")
 
     def restart_fleet_manager(self) -> FleetManager:
         """Kill the fleet manager between two steps and start a new one on the same SQLite file, as
@@ -164,6 +203,9 @@ class SilBench:
         tasks = self.scenario.tasks
         while self._released < len(tasks) and tasks[self._released].release_s * 1e6 <= now_us:
             spec = tasks[self._released]
+            # The task's load appears at its source node, for the vehicle's lift to take.
+            source = self.scenario.layout.nodes[spec.from_node]
+            self.plant.place_load(source.x_m, source.y_m, spec.payload_kg)
             self.fleet.submit_task(spec.from_node, spec.to_node)
             self._released += 1
 
@@ -184,11 +226,14 @@ class SilBench:
         # Tasks change state only in the fleet manager's step: look no more often than it runs.
         return now_us % rates.RATES["fleet_manager"].period_us == 0 and self._finished_now()
 
-    def run(self, progress: ProgressCallback | None = None, progress_every_s: float = 10.0) -> None:
-        end_us = round(self.scenario.time_limit_s * 1e6)
+    def run(self, progress: ProgressCallback | None = None, progress_every_s: float = 10.0,
+            until_s: float | None = None) -> None:
+        """Run until every task is done or the scenario's time limit (or `until_s`, if earlier)."""
+        limit_s = self.scenario.time_limit_s if until_s is None else min(until_s, self.scenario.time_limit_s)
+        end_us = round(limit_s * 1e6)
         chunk_us = round(progress_every_s * 1e6)
         start = time.perf_counter()
-        self.ended_by = "time limit"
+        self.ended_by = "time limit" if limit_s == self.scenario.time_limit_s else f"stopped at {limit_s:g} s"
         while self.clock.now_us() < end_us:
             stop_at = min(end_us, self.clock.now_us() + chunk_us)
             t = self.scheduler.run_until(stop_at, self._finished)
@@ -233,7 +278,9 @@ class SilBench:
                 "errors": [e_.error_type for e_ in c.errors()],
                 "battery_soc_percent": round(rig.firmware.bms.soc * 100.0, 3),
                 "energy_used_kj": round(rig.firmware.bms.energy_used_j / 1000.0, 3),
+                "payload_kg": round(rig.firmware.body.payload_kg, 3),  # on the lift at the end of the run
                 "deadline_overruns": sum(t.overruns for t in c.timers.values()),
+                "can_bus": rig.channel.bus_report(),
             }
         collisions = [
             {"time_s": round(ev.time_s, 3), "agv": ev.agv, "other": ev.other,
@@ -263,6 +310,8 @@ class SilBench:
                 float(np.mean([a["can_frames_per_sim_s"] for a in per_agv.values()])), 1),
             "fleet": dict(sorted(self.fleet.stats.items())),
             "zenoh_foreign_messages_ignored": self.ledger.foreign_messages,
+            "faults": self.injector.report(self.log),
+            "run_log_events": len(self.log.events),
             "agvs": per_agv,
             "tasks": [
                 {"task_id": t.task_id, "from": t.from_node, "to": t.to_node, "state": str(t.state),

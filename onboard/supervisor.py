@@ -2,8 +2,9 @@
 
 BOOT until the drives are operational and the sensors speak; IDLE or AUTO (driving an order) while
 healthy; FAULT, latched, on anything the vehicle cannot drive safely with (drive fault, lost
-heartbeat, stale IMU or e-stop monitor); ESTOP while the e-stop is pressed and until it is released
-and a resume is asked for. Only AUTO lets the motion layer move the vehicle.
+heartbeat, stale IMU or e-stop monitor, a laser scanner that is silent, covered, faulty or stuck);
+ESTOP while the e-stop is pressed and until it is released and a resume is asked for. Only AUTO
+lets the motion layer move the vehicle.
 """
 
 from __future__ import annotations
@@ -29,6 +30,9 @@ class Health:
     imu_fresh: bool
     estop_fresh: bool
     estop_pressed: bool
+    scanner_fresh: bool = True
+    scanner_usable: bool = True  # the last scan's status: window clean, safety outputs on
+    scanner_frozen: bool = False  # scans keep repeating while the vehicle moves: the scanner is stuck
 
 
 class Supervisor:
@@ -67,6 +71,15 @@ class Supervisor:
                 self._latch("sensorStale", "IMU frames stopped arriving", ("sensor", "imu"))
             if not h.estop_fresh:
                 self._latch("sensorStale", "e-stop monitor frames stopped arriving", ("sensor", "estop"))
+            # Never drive blind: a scanner that cannot vouch for its field stops the vehicle.
+            if not h.scanner_fresh:
+                self._latch("sensorStale", "laser scanner scans stopped arriving", ("sensor", "scanner"))
+            if not h.scanner_usable:
+                self._latch("scannerFault", "laser scanner reports a covered window or a fault",
+                            ("sensor", "scanner"))
+            if h.scanner_frozen:
+                self._latch("sensorStale", "laser scanner repeats the same scan while the vehicle moves",
+                            ("sensor", "scanner"))
         if self.faults:
             return Mode.FAULT
         if h.estop_pressed:
@@ -76,7 +89,7 @@ class Supervisor:
             return Mode.ESTOP
         self._resume_requested = False
         if not self._booted:
-            if not (h.drives_operational and h.imu_fresh and h.estop_fresh):
+            if not (h.drives_operational and h.imu_fresh and h.estop_fresh and h.scanner_fresh):
                 return Mode.BOOT
             self._booted = True
         return Mode.AUTO if has_work else Mode.IDLE

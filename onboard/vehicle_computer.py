@@ -1,9 +1,10 @@
 """The AGV computer: every onboard rate group, wired to the vehicle bus and the fleet link.
 
-Inputs: CAN frames on `bus` (drive PDOs, heartbeats, EMCY, SDO answers, IMU/BMS/e-stop frames) and
-VDA 5050 `order` / `instantActions` on `transport`. Outputs: RPDOs, SYNC, NMT, SDO requests on the
-bus; VDA 5050 `state`, `visualization`, `connection` and `factsheet` on the transport. Each rate
-group of `RATE_GROUPS` with owner "onboard" is one method below; `run(group, now_us)` times it.
+Inputs: CAN frames on `bus` (drive PDOs, heartbeats, EMCY, SDO answers, IMU/BMS/e-stop frames,
+LIFT_STATUS) and VDA 5050 `order` / `instantActions` on `transport`. Outputs: RPDOs, SYNC, NMT, SDO
+requests and LIFT_COMMAND on the bus; VDA 5050 `state`, `visualization`, `connection` and
+`factsheet` on the transport. Each rate group of `RATE_GROUPS` with owner "onboard" is one method
+below; `run(group, now_us)` times it.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import can
 import numpy as np
 
 from interfaces import rates
+from interfaces.layout import FloorMarker
 from interfaces.transport import Clock, Transport
 from interfaces.vda5050 import (
     ActionState,
@@ -27,6 +29,7 @@ from interfaces.vda5050 import (
     ErrorLevel,
     ErrorReference,
     InstantActions,
+    Load,
     Node,
     OperatingMode,
     SafetyState,
@@ -43,6 +46,8 @@ from onboard.ekf import EkfParams, PlanarEkf
 from onboard.factsheet import build_factsheet
 from onboard.fleet_link import FleetLink
 from onboard.kinematics import MecanumKinematics
+from onboard.load_handler import LoadHandler
+from onboard.marker_check import MarkerCheck
 from onboard.motion import TwistProfile
 from onboard.order_executor import OrderExecutor, within_deviation
 from onboard.pid import PidGains, WheelPidBank
@@ -53,6 +58,10 @@ from onboard.timing import GroupTimer
 
 ONBOARD_GROUPS = tuple(g for g in rates.RATE_GROUPS if g.owner == "onboard")
 DRIVING_SPEED_M_S = 0.02  # above this the state reports driving
+# A moving vehicle's scans change; identical scans this many times in a row mean a stuck scanner. (At
+# standstill the range noise changes them too, but a noise-free simulated scanner would not.)
+FROZEN_SCANS_LIMIT = 5
+SCAN_CHANGES_ABOVE_M_S = 0.05
 # Wheel velocity loop, torque in Nm per rad/s of error. The plant's wheel sees ~0.22 kg m^2 (its own
 # inertia plus a quarter of the chassis through the rollers), so kp = 6 closes the loop near 27 rad/s,
 # well inside the 200 Hz SYNC rate with its one cycle of delay; feed-forward covers viscous friction.
@@ -73,6 +82,11 @@ class OnboardConfig:
     ekf: EkfParams = field(default_factory=EkfParams)
     follower: FollowerParams = field(default_factory=FollowerParams)
     master: MasterConfig = field(default_factory=MasterConfig)
+    # A lift table on the bus: pick and drop finish from its LIFT_STATUS. Without one they finish
+    # after their duration parameter (order_executor).
+    has_lift: bool = True
+    # The site's floor codes (from its layout file, as commissioned): reads are checked against them.
+    floor_markers: tuple[FloorMarker, ...] = ()
 
 
 @dataclass
@@ -94,13 +108,18 @@ class OnboardComputer:
         self.master = CanopenMaster(self.can.send, config=config.master)
         self.sensors = SensorFrames()
         self.can.route_to(self.master, self.sensors)
+        self.lift = LoadHandler(self.can.send) if config.has_lift else None
+        if self.lift is not None:
+            self.can.add_route(self.lift.handle)
         self.kinematics = MecanumKinematics.from_spec(spec.wheels)
         self.wheel_pid = WheelPidBank(config.wheel_pid)
         self.ekf = PlanarEkf(config.ekf, config.start_x_m, config.start_y_m, config.start_yaw_rad)
         self.profile = TwistProfile(spec.limits, rates.RATES["motion"].period_us / 1e6)
         self.follower = RouteFollower(spec.limits, config.follower)
-        self.executor = OrderExecutor(config.map_id, config.start_node_id)
+        self.executor = OrderExecutor(config.map_id, config.start_node_id, load_device=self.lift)
         self.supervisor = Supervisor()
+        self.markers = MarkerCheck(config.floor_markers)
+        self._marker_errors: list[Error] = []
         self.link = FleetLink(transport, clock, config.manufacturer, config.serial_number)
         self.timers = {g.name: GroupTimer(g) for g in ONBOARD_GROUPS}
         self._tasks: dict[str, Callable[[int], None]] = {
@@ -160,6 +179,10 @@ class OnboardComputer:
         if imu.received != self._last_imu_count:
             self._last_imu_count = imu.received
             self.ekf.update_gyro(float(imu.values["yaw_rate"]))
+        reading = self.sensors.latest_marker
+        if reading is not None:
+            self.markers.check(reading, self.ekf.x_m, self.ekf.y_m, self.ekf.yaw_rad)
+        self._marker_errors = self.markers.errors(now_us)
 
     def navigation(self, now_us: int) -> None:
         """Order execution and the route follower: the twist the motion layer should reach."""
@@ -172,7 +195,8 @@ class OnboardComputer:
         target = (0.0, 0.0, 0.0)
         if self.supervisor.may_drive:
             self._traverse_reached_nodes(x, y, yaw, speed, now_us)
-            if not ex.blocking:
+            # A travelling lift keeps the vehicle standing even without a blocking action (a cancelled pick).
+            if not ex.blocking and not (self.lift is not None and self.lift.moving()):
                 route = ex.route_to_next_stop()
                 # One path per leg: traversing the nodes of the leg shortens the route from the front
                 # and must not re-plan it (that would cut every corner from where the node was seen).
@@ -291,7 +315,8 @@ class OnboardComputer:
 
     # -- state ------------------------------------------------------------------------------------
     def errors(self) -> list[Error]:
-        return [*self.executor.order_errors, *self._link_errors, *self.supervisor.errors()]
+        return [*self.executor.order_errors, *self._link_errors, *self.supervisor.errors(),
+                *self._marker_errors]
 
     def _publish(self, now_us: int) -> None:
         errors = self.errors()
@@ -342,19 +367,31 @@ class OnboardComputer:
             battery_state=battery, operating_mode=mode,
             errors=self.errors() if errors is None else errors,
             safety_state=SafetyState(self.supervisor.e_stop_field(), False),
-            agv_position=self._position(), velocity=self._velocity(), loads=[], paused=False,
+            agv_position=self._position(), velocity=self._velocity(), loads=self._loads(), paused=False,
             distance_since_last_node=round(self._distance_since_node_m, 3),
         )
+
+    def _loads(self) -> list[Load]:
+        """What the lift's load cell says the vehicle carries (VDA 5050: an empty list is unloaded)."""
+        load_kg = self.lift.load_kg(self.clock.now_us()) if self.lift is not None else None
+        return [] if load_kg is None else [Load(weight=load_kg)]
 
     # -- health -----------------------------------------------------------------------------------
     def _health(self, now_us: int) -> Health:
         estop = self.sensors.estop
+        scanner = self.sensors.scanner
+        scan = scanner.latest_scan
+        vx, vy, _ = self.ekf.velocity_body
+        moving = math.hypot(vx, vy) > SCAN_CHANGES_ABOVE_M_S
         return Health(
             drives_operational=self.master.operational,
             drive_faults=tuple((f.kind, f.node_id, f.description) for f in self.master.stats.faults),
             imu_fresh=self.sensors.imu.fresh(now_us),
             estop_fresh=estop.fresh(now_us),
             estop_pressed=bool(estop.values.get("pressed", 0)),
+            scanner_fresh=scanner.fresh(now_us),
+            scanner_usable=scan is None or scan.usable,
+            scanner_frozen=moving and scanner.frozen_in_a_row >= FROZEN_SCANS_LIMIT,
         )
 
     def timing_summary(self) -> dict[str, Any]:

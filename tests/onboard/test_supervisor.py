@@ -160,3 +160,28 @@ def test_may_drive_only_in_auto() -> None:
     sup.update(4, health(drive_faults=(("driveFault", 1, "x"),)), True)
     seen[sup.mode] = sup.may_drive
     assert seen == {Mode.BOOT: False, Mode.IDLE: False, Mode.AUTO: True, Mode.ESTOP: False, Mode.FAULT: False}
+
+
+@pytest.mark.parametrize(
+    ("change", "error_type", "words"),
+    [
+        ({"scanner_fresh": False}, "sensorStale", "scans stopped arriving"),
+        ({"scanner_usable": False}, "scannerFault", "covered window"),
+        ({"scanner_frozen": True}, "sensorStale", "repeats the same scan"),
+    ],
+)
+def test_a_scanner_that_cannot_vouch_for_its_field_latches_fault(change: dict[str, bool], error_type: str,
+                                                                 words: str) -> None:
+    sup = booted(has_work=True)
+    assert sup.update(1, health(**change), True) is Mode.FAULT
+    (error,) = sup.errors()
+    assert error.error_type == error_type and error.error_level == ErrorLevel.FATAL
+    assert words in (error.error_description or "") and refs(error) == {"sensor": "scanner"}
+    assert sup.update(2, HEALTHY, True) is Mode.FAULT  # latched
+
+
+def test_boot_waits_for_the_scanner() -> None:
+    sup = Supervisor()
+    assert sup.update(0, health(scanner_fresh=False), True) is Mode.BOOT
+    assert sup.faults == []
+    assert sup.update(1, HEALTHY, True) is Mode.AUTO

@@ -1,0 +1,16 @@
+# Fault scenario 'scanner_blinded': agv1's safety scanner window is covered for 4 s.
+# Expected: the scanner reports contamination; onboard must not drive blind (FAULT).
+scenario:
+  name: fault_scanner_blinded
+  layout: small_warehouse
+  vehicle: mx1
+  seed: 11
+  time_limit_s: 150
+  agvs:
+    - {serial: agv1, start_node: P1}
+    - {serial: agv2, start_node: P2}
+  tasks:
+    - {from: A2, to: C4, release_s: 0}
+    - {from: C2, to: A4, release_s: 30}
+  faults:
+    - {at_s: 12, agv: agv1, fault: scanner_blinded, duration_s: 4}
