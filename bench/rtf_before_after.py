@@ -60,9 +60,9 @@ def main() -> int:
                        capture_output=True)
         try:
             for i in range(args.runs):
-                for name, (which, scenario) in cases.items():
+                for case, (name, (which, scenario)) in enumerate(cases.items()):
                     code = worktree if which == "before" else ROOT
-                    result = sil_run(code, code / scenario, Path(tmp) / f"run-{i}-{len(results[name])}-{which}")
+                    result = sil_run(code, code / scenario, Path(tmp) / f"run-{i}-{case}")
                     results[name].append(result)
                     print(f"  run {i + 1}: {name}: RTF {result['real_time_factor']}", flush=True)
         finally:

@@ -4,6 +4,7 @@ and the floor markers, for a person checking a layout file (`agv layout render`)
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from pathlib import Path
 
 import matplotlib
@@ -13,7 +14,7 @@ import matplotlib.pyplot as plt
 from matplotlib.axes import Axes
 from matplotlib.patches import Rectangle
 
-from interfaces.layout import Layout
+from interfaces.layout import FrictionZone, Layout
 
 _MARKER_SIDE_M = 0.3  # drawn size of a floor code (real ones are smaller; this keeps the id legible)
 
@@ -24,8 +25,8 @@ def render_layout(layout: Layout, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(max(6.0, (w + 2 * t) * 0.6), max(5.0, (h + 2 * t) * 0.6)), dpi=110)
     ax.add_patch(Rectangle((-t, -t), w + 2 * t, h + 2 * t, fc="0.35", ec="none", zorder=0))  # walls
     ax.add_patch(Rectangle((0, 0), w, h, fc="white", ec="0.2", lw=1.0, zorder=0))
-    _draw_obstacles(ax, layout)
-    _draw_friction_zones(ax, layout)
+    draw_obstacles(ax, layout)
+    draw_friction_zones(ax, layout.friction_zones)
     _draw_graph(ax, layout)
     ax.set_xlim(-t - 0.3, w + t + 0.3)
     ax.set_ylim(-t - 0.3, h + t + 0.3)
@@ -49,15 +50,15 @@ def _box(ax: Axes, center: tuple[float, float], size: tuple[float, float], yaw_r
     ax.text(cx, cy, label, ha="center", va="center", fontsize=7, color="0.25", zorder=3)
 
 
-def _draw_obstacles(ax: Axes, layout: Layout) -> None:
+def draw_obstacles(ax: Axes, layout: Layout) -> None:
     for shelf in layout.shelves:
         _box(ax, shelf.center_xy_m, shelf.size_xy_m, shelf.yaw_rad, shelf.shelf_id, "0.78")
     for station in layout.stations:
         _box(ax, station.center_xy_m, station.size_xy_m, station.yaw_rad, station.station_id, "#9ecae1")
 
 
-def _draw_friction_zones(ax: Axes, layout: Layout) -> None:
-    for zone in layout.friction_zones:
+def draw_friction_zones(ax: Axes, zones: Iterable[FrictionZone]) -> None:
+    for zone in zones:
         ax.add_patch(Rectangle((zone.x_min_m, zone.y_min_m), zone.x_max_m - zone.x_min_m, zone.y_max_m - zone.y_min_m,
                                fc="#deebf7", ec="#3182bd", hatch="///", lw=0.8, alpha=0.8, zorder=1))
         ax.text(zone.x_max_m, zone.y_max_m, f"{zone.zone_id} μ={zone.friction_coefficient:g}", ha="right",

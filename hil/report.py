@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +14,7 @@ matplotlib.use("Agg")  # files only: benches run headless
 import matplotlib.pyplot as plt
 from matplotlib.patches import Rectangle
 
+from hil.layout_map import draw_friction_zones, draw_obstacles
 from hil.sil_bench import SilBench
 
 
@@ -49,12 +49,8 @@ def plot_paths(bench: SilBench, path: Path) -> Path:
     w, h = layout.floor_size_m
     fig, ax = plt.subplots(figsize=(max(6.0, w * 0.65), max(4.5, h * 0.65)), dpi=110)
     ax.add_patch(Rectangle((0, 0), w, h, fill=False, lw=2.0, ec="0.2"))
-    for shelf in layout.shelves:
-        sx, sy = shelf.size_xy_m
-        cx, cy = shelf.center_xy_m
-        ax.add_patch(Rectangle((cx - sx / 2, cy - sy / 2), sx, sy, angle=math.degrees(shelf.yaw_rad),
-                               rotation_point="center", fc="0.8", ec="0.5"))
-        ax.text(cx, cy, shelf.shelf_id, ha="center", va="center", fontsize=7, color="0.4")
+    draw_obstacles(ax, layout)
+    draw_friction_zones(ax, bench.plant.friction_zones)  # the layout's and those a fault laid
     for edge in layout.edges:
         a, b = layout.nodes[edge.node_a], layout.nodes[edge.node_b]
         ax.plot([a.x_m, b.x_m], [a.y_m, b.y_m], color="0.85", lw=4, solid_capstyle="round", zorder=1)
@@ -74,6 +70,15 @@ def plot_paths(bench: SilBench, path: Path) -> Path:
             ax.plot(tx, ty, "-", color=color, lw=1.6, label=f"{rig.serial} ground truth")
             ax.plot(ex, ey, ":", color="black", lw=0.9, alpha=0.8, label="estimate" if i == 0 else None)
             ax.plot(tx[0], ty[0], "s", color=color, ms=6)
+    if bench.crowd_track:
+        tracks = list(zip(*(positions for _, positions in bench.crowd_track), strict=True))
+        for j, track in enumerate(tracks):
+            xs, ys = zip(*track, strict=True)
+            ax.plot(xs, ys, "-", color="0.55", lw=0.6, alpha=0.7, zorder=1.8, label="pedestrians" if j == 0 else None)
+    for i, event in enumerate(bench.plant.collisions):
+        body = bench.plant.agvs[event.agv]
+        ax.plot(*_position_at(bench, event.agv, event.time_s, (body.x_m, body.y_m)), "x", color="red", ms=9, mew=2,
+                zorder=8, label="contact" if i == 0 else None)
     ax.set_xlim(-0.5, w + 0.5)
     ax.set_ylim(-0.5, h + 0.5)
     ax.set_aspect("equal")
@@ -85,6 +90,13 @@ def plot_paths(bench: SilBench, path: Path) -> Path:
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def _position_at(bench: SilBench, serial: str, t_s: float, fallback: tuple[float, float]) -> tuple[float, float]:
+    """Where an AGV was at t_s, from its 10 Hz ground-truth samples."""
+    truth = bench.rig(serial).truth
+    before = [s for s in truth if s[0] <= t_s]
+    return (before[-1][1], before[-1][2]) if before else fallback
 
 
 def deterministic_part(summary: dict[str, Any]) -> dict[str, Any]:
@@ -111,6 +123,7 @@ def summary_table(summary: dict[str, Any]) -> str:
         ("yaw error RMSE", _fmt(summary["yaw_rmse_deg"], "deg")),
         ("deadline overruns", str(summary["deadline_overruns"])),
         ("CAN frames per sim s per AGV", _fmt(summary["can_frames_per_sim_s_per_agv"], "")),
+        *_can_rows(summary),
         ("simulated / wall time", f"{summary['sim_time_s']:.1f} s / {summary['wall_time_s']:.1f} s"),
         ("real-time factor", _fmt(summary["real_time_factor"], "x")),
         ("ended by", summary["ended_by"]),
@@ -126,6 +139,21 @@ def summary_table(summary: dict[str, Any]) -> str:
         lines.append(f"    first reactions: {', '.join(first)}")
         lines.extend(f"    {r}" for r in fault["reactions"][:4])
     return "\n".join([f"SIL run '{summary['scenario']}', seed {summary['seed']}", *lines])
+
+
+def _can_rows(summary: dict[str, Any]) -> list[tuple[str, str]]:
+    buses = [a["can_bus"] for a in summary["agvs"].values() if a.get("can_bus", {}).get("bitrate_bit_s")]
+    if not buses:
+        return []
+    worst = max(((bus["per_id"][i]["p99_us"], i) for bus in buses for i in bus["per_id"]), default=(0.0, "-"))
+    return [
+        ("CAN bus load, run / peak 100 ms", f"{max(b['load_percent'] for b in buses):.1f} % / "
+                                      f"{max(b['peak_load_percent'] for b in buses):.1f} % at "
+                                      f"{buses[0]['bitrate_bit_s'] // 1000} kbit/s"),
+        ("CAN latency p99, worst id", f"{worst[0] / 1000:.2f} ms ({worst[1]})"),
+        ("CAN frames lost / error frames",
+         f"{sum(b['lost'] for b in buses)} / {sum(b['error_frames'] for b in buses)}"),
+    ]
 
 
 def _fmt(value: float | None, unit: str) -> str:

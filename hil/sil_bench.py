@@ -85,6 +85,7 @@ class SilBench:
         for placement, agv_seed in zip(scenario.agvs, seeds, strict=True):
             self.agvs.append(self._build_agv(placement.serial_number, placement.start_node, agv_seed, run_tag))
         self.crowd: Crowd | None = None
+        self.crowd_track: list[tuple[float, list[tuple[float, float]]]] = []  # t, every pedestrian's x, y
         walkers = scenario.pedestrians
         if walkers == 0 and any(f.fault == "pedestrian_step_in" for f in scenario.faults):
             walkers = 1  # the fault needs someone to step in
@@ -213,6 +214,8 @@ class SilBench:
         if now_us % SAMPLE_PERIOD_US:
             return
         t = now_us / 1e6
+        if self.crowd is not None:
+            self.crowd_track.append((t, [(float(x), float(y)) for x, y in self.crowd.positions_m]))
         for rig in self.agvs:
             body = rig.firmware.body
             rig.truth.append((t, body.x_m, body.y_m, body.yaw_rad))

@@ -73,6 +73,10 @@ def _sil_run(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario or DEFAULT_SCENARIO)
     out = args.out or Path("runs") / f"{scenario.name}-{dt.datetime.now():%Y%m%d-%H%M%S}"
+    if (out / "fleet.sqlite").exists():
+        # The fleet manager would take over that run's tasks as its own: refuse rather than mix two runs.
+        print(f"agv sil run: {out} already holds a run (fleet.sqlite); choose another --out", file=sys.stderr)
+        return 2
     out.mkdir(parents=True, exist_ok=True)
     print(f"agv sil run: scenario '{scenario.name}' ({len(scenario.agvs)} AGVs, {len(scenario.tasks)} tasks), "
           f"seed {scenario.seed if args.seed is None else args.seed}, limit {scenario.time_limit_s:.0f} s sim")

@@ -16,6 +16,8 @@ from hil.run_log import LogEvent
 from hil.scenario import SCENARIOS_DIR, load_scenario
 from hil.sil_bench import SilBench
 
+pytestmark = pytest.mark.slow
+
 FAULTS_DIR = SCENARIOS_DIR / "faults"
 Check = Callable[[list[LogEvent], dict[str, Any]], bool]
 

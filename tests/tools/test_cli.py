@@ -55,6 +55,12 @@ def test_sil_run_writes_the_run_folder_and_repeats_in_another_process(tmp_path: 
     header = (out / "trajectories.csv").read_text().splitlines()[0]
     assert header.startswith("t_s,agv,truth_x_m")
     assert (out / "fleet.sqlite").is_file()
+    assert (out / "events.jsonl").read_text().count('"source": "fleet"') >= 4
+    # A second run into the same folder would inherit this run's tasks: refused, nothing overwritten.
+    before = (out / "summary.json").read_bytes()
+    refused = agv("sil", "run", str(SCENARIOS_DIR / "smoke.yaml"), "--out", str(out), "--quiet")
+    assert refused.returncode == 2 and "already holds a run" in refused.stderr
+    assert (out / "summary.json").read_bytes() == before
 
 
 def test_a_malformed_scenario_exits_2_naming_file_and_field(tmp_path: Path) -> None:
