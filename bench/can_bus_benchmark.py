@@ -26,14 +26,15 @@ import can
 
 from hil.can_bus_model import frame_bits
 from hil.lockstep_can import LockstepCanChannel
+from interfaces import rates
 from interfaces.can import layout
 
 ROOT = Path(__file__).resolve().parents[1]
 BEGIN, END = "<!-- can-bench:begin -->", "<!-- can-bench:end -->"
 HEADING = "## CAN bus model"
 DRIVES = layout.DRIVE_NODE_IDS
-WHEEL_PERIOD_US = 5_000  # 200 Hz SYNC
-TICK_US = 1_000  # the device firmware's step
+WHEEL_PERIOD_US = rates.RATES["wheel_loop"].period_us  # SYNC and the RPDOs
+TICK_US = rates.RATES["device_firmware"].period_us
 
 
 def _sensor(name: str) -> tuple[int, int]:
@@ -43,10 +44,12 @@ def _sensor(name: str) -> tuple[int, int]:
 
 # (cob id, data bytes, period us) of the frames the firmware sends on its own timers
 def _timed_frames() -> list[tuple[int, int, int]]:
-    frames = [(layout.COB_TPDO2_BASE + n, 3, 100_000) for n in DRIVES]
-    frames += [(layout.COB_HEARTBEAT_BASE + n, 1, 100_000) for n in DRIVES]
-    frames += [(*_sensor(layout.IMU_FRAME), 10_000), (*_sensor(layout.BMS_FRAME), 100_000),
-               (*_sensor(layout.ESTOP_FRAME), 20_000)]
+    tpdo2_us = layout.tpdo2().event_timer_ms * 1000
+    frames = [(layout.COB_TPDO2_BASE + n, 3, tpdo2_us) for n in DRIVES]
+    frames += [(layout.COB_HEARTBEAT_BASE + n, 1, rates.DRIVE_HEARTBEAT_PERIOD_MS * 1000) for n in DRIVES]
+    frames += [(*_sensor(layout.IMU_FRAME), rates.IMU_PERIOD_MS * 1000),
+               (*_sensor(layout.BMS_FRAME), rates.BMS_PERIOD_MS * 1000),
+               (*_sensor(layout.ESTOP_FRAME), rates.ESTOP_PERIOD_MS * 1000)]
     return frames
 
 
@@ -67,7 +70,7 @@ def replay(bitrate_bit_s: int | None, sim_s: float) -> dict[str, Any]:
     clock = Clock()
     name = f"bench-can-{uuid.uuid4().hex[:8]}"
     channel = LockstepCanChannel.get(name, clock.now_s, time_us_source=clock.now_us, bitrate_bit_s=bitrate_bit_s)
-    onboard = can.Bus(interface="agv_lockstep", channel=name)
+    onboard = can.Bus(interface="agv_lockstep", channel=name, tx_order="fifo")  # as the SIL bench's (SocketCAN)
     firmware = can.Bus(interface="agv_lockstep", channel=name)
     timed = _timed_frames()
     received = 0

@@ -27,6 +27,7 @@ import numpy as np
 
 from firmware_sim.device_bus import DeviceBus
 from firmware_sim.plant import AgvBody
+from interfaces import rates
 from interfaces.can import layout
 from interfaces.can.lift import RESETTABLE_FAULTS, LiftCommand, LiftFault, LiftState
 
@@ -37,8 +38,8 @@ _MOVING = (LiftState.RAISING, LiftState.LOWERING)
 class LiftParams:
     travel_time_s: float = 1.5  # full stroke, either way
     stroke_m: float = 0.06
-    status_period_ms: int = 50
-    command_timeout_ms: int = 500  # ten onboard navigation cycles
+    status_period_ms: int = rates.LIFT_STATUS_PERIOD_MS
+    command_timeout_ms: int = rates.LIFT_COMMAND_TIMEOUT_MS
     capture_radius_m: float = 0.15  # a load this near the chassis centre is over the table
     capacity_kg: float = 200.0
     load_cell_resolution_kg: float = 0.5

@@ -260,9 +260,11 @@ class _FaultRule:
     def armed(self) -> bool:
         return bool(self.counts or self.windows_ns or self.probability > 0.0)
 
-    def hit(self, arbitration_id: int, start_ns: int) -> bool:
+    def hit(self, arbitration_id: int, start_ns: int, first_attempt: bool = True) -> bool:
+        """Whether this attempt is hit. Counts are spent on first attempts only: "the next N frames"
+        are N different frames, each destroyed once, not one frame destroyed N times."""
         hit = False
-        for key in (arbitration_id, None):
+        for key in (arbitration_id, None) if first_attempt else ():
             left = self.counts.get(key)
             if left:
                 self.counts[key] = left - 1
@@ -431,7 +433,7 @@ class CanBusTiming(Generic[T]):
         retry = bool(self._retrying) and seq in self._retrying
         if retry:
             self.retransmissions += 1
-        if self._faults_armed and self._error.hit(arbitration_id, start_ns):
+        if self._faults_armed and self._error.hit(arbitration_id, start_ns, first_attempt=not retry):
             end_ns = start_ns + self.duration_ns(bits - _BITS_AFTER_ACK_DELIMITER + ERROR_FRAME_BITS)
             self.error_frames += 1
             self._retrying.add(seq)
@@ -494,7 +496,8 @@ class CanBusTiming(Generic[T]):
         self._arm()
 
     def inject_error_frames(self, count: int = 1, *, arbitration_id: int | None = None) -> None:
-        """The next `count` transmission attempts (of `arbitration_id`, or of any id) end in an error frame."""
+        """The next `count` frames (of `arbitration_id`, or of any id) each end in an error frame on their
+        first attempt and get through on the retry (unless a window or a rate hits that too)."""
         _add_count(self._error, count, arbitration_id)
         self._arm()
 

@@ -2,7 +2,9 @@
 
 Each fault acts where the real failure would: on a node's firmware (a drive trips, the IMU's bias
 jumps), on the wire (frames lost, error frames), on the world (a wet floor patch, a pedestrian). The
-onboard computer and the fleet manager are never touched: how they react is what the run shows.
+onboard computer and the fleet manager are never touched (the one exception is the operator of the
+e-stop fault, who sends `resume` through the fleet manager, as a person would): how they react is
+what the run shows.
 Every start and end is written to the run log with what was done.
 """
 
@@ -77,7 +79,7 @@ class FaultInjector:
         for fault in self.injected:
             t0 = fault.started_us / 1e6
             reactions = log.after(t0, t0 + window_s, fault.spec.agv, sources=("onboard", "fleet", "plant", "bench"))
-            onboard = [e for e in reactions if e.source == "onboard"]
+            onboard = [e for e in reactions if e.source == "onboard"]  # time-ordered by RunLog.after
             fleet = [e for e in reactions if e.source == "fleet"]
             out.append({
                 "fault": fault.spec.fault,
@@ -136,7 +138,7 @@ def _drive_fault(bench: SilBench, spec: FaultSpec, now_us: int) -> str:
 def _transmit_ids(spec: FaultSpec) -> frozenset[int]:
     node = str(spec.params["node"])
     if node in DRIVES:
-        nid = DRIVES.index(node) + 1
+        nid = layout.DRIVE_NODE_IDS[DRIVES.index(node)]
         bases = (layout.COB_EMCY_BASE, layout.COB_TPDO1_BASE, layout.COB_TPDO2_BASE, layout.COB_SDO_TX_BASE,
                  layout.COB_HEARTBEAT_BASE)
         return frozenset(base + nid for base in bases)

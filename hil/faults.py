@@ -13,11 +13,13 @@ applies them to a running bench.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 from interfaces.config_loading import Fields
+from interfaces.layout import MAX_FRICTION_COEFFICIENT
 from interfaces.vehicle import WHEEL_NAMES
 
 DRIVES = WHEEL_NAMES
@@ -97,9 +99,7 @@ def _slippery_patch(f: Fields) -> dict[str, ParamValue]:
     low, high = f.point("min"), f.point("max")
     if not (low[0] < high[0] and low[1] < high[1]):
         raise f.error("max", f"a corner north-east of min {list(low)}", list(high))
-    mu = f.number("friction_coefficient")
-    if not 0.0 < mu <= 2.0:
-        raise f.error("friction_coefficient", "a coefficient in (0, 2]", mu)
+    mu = f.number("friction_coefficient", min_value=0.0, exclusive_min=True, max_value=MAX_FRICTION_COEFFICIENT)
     return {"min": low, "max": high, "friction_coefficient": mu}
 
 
@@ -141,9 +141,13 @@ CATALOGUE: dict[str, FaultType] = {t.name: t for t in (
 )}
 
 _COMMON_KEYS = {"at_s", "agv", "fault", "duration_s"}
+# Faults that end by restoring one part: two of a group on one target may not overlap in time, or
+# the first to end would end the other too.
+_RESTORE_GROUP = {"scanner_blinded": "scanner", "scanner_stuck": "scanner"}
 
 
-def parse_faults(f: Fields, agv_serials: tuple[str, ...], time_limit_s: float) -> tuple[FaultSpec, ...]:
+def parse_faults(f: Fields, agv_serials: tuple[str, ...], time_limit_s: float,
+                 floor_size_m: tuple[float, float]) -> tuple[FaultSpec, ...]:
     """The scenario's `faults:` list, checked entry by entry against the catalogue."""
     faults: list[FaultSpec] = []
     for index, entry in enumerate(f.mappings("faults", default=[])):
@@ -164,8 +168,30 @@ def parse_faults(f: Fields, agv_serials: tuple[str, ...], time_limit_s: float) -
             raise entry.error("duration_s", f"nothing: {name} does not end by itself", entry.number("duration_s"))
         params = kind.parse(entry)
         entry.reject_unknown(_COMMON_KEYS | set(params))
-        faults.append(FaultSpec(index, name, at_s, agv, duration_s, params))
+        if name == "slippery_patch":
+            (x0, y0), (x1, y1), (w, h) = entry.point("min"), entry.point("max"), floor_size_m
+            if min(x0, y0) < 0.0 or x1 > w or y1 > h:
+                raise entry.error("max", f"a patch on the floor (0..{w:g}, 0..{h:g})", [[x0, y0], [x1, y1]])
+        spec = FaultSpec(index, name, at_s, agv, duration_s, params)
+        if kind.duration != "none":
+            for other in faults:
+                if _overlap(spec, other):
+                    raise entry.error("at_s", f"a time outside fault {other.label} (same part, "
+                                              f"{'open-ended' if other.duration_s is None else 'still active'})", at_s)
+        faults.append(spec)
     return tuple(sorted(faults, key=lambda s: (s.at_s, s.index)))
+
+
+def _overlap(a: FaultSpec, b: FaultSpec) -> bool:
+    if CATALOGUE[b.fault].duration == "none" or a.agv != b.agv:
+        return False
+    if _RESTORE_GROUP.get(a.fault, a.fault) != _RESTORE_GROUP.get(b.fault, b.fault):
+        return False
+    if a.fault in ("node_silence", "encoder_dropout") and a.params != b.params:
+        return False  # different nodes or drives
+    a_end = math.inf if a.duration_s is None else a.at_s + a.duration_s
+    b_end = math.inf if b.duration_s is None else b.at_s + b.duration_s
+    return a.at_s < b_end and b.at_s < a_end
 
 
 def describe_catalogue() -> list[dict[str, Any]]:

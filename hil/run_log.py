@@ -16,6 +16,7 @@ from typing import Any, Protocol
 
 from firmware_sim.plant import Plant
 from fleet_manager.manager import FleetManager
+from interfaces import rates
 from onboard.vehicle_computer import OnboardComputer
 
 
@@ -40,9 +41,13 @@ class RunLog:
         self.events.append(entry)
         return entry
 
+    def ordered(self) -> list[LogEvent]:
+        """In time order (mode changes are entered with their exact time, a little after it happened)."""
+        return sorted(self.events, key=lambda e: e.t_s)
+
     def write_jsonl(self, path: Path) -> Path:
         with path.open("w", encoding="utf-8") as f:
-            for entry in self.events:
+            for entry in self.ordered():
                 f.write(json.dumps(entry.as_dict(), sort_keys=True) + "\n")
         return path
 
@@ -50,7 +55,7 @@ class RunLog:
               sources: Iterable[str] = ("onboard", "fleet", "plant")) -> list[LogEvent]:
         """Events from `t_s` on (up to `until_s`), of one AGV or of the whole fleet."""
         wanted = set(sources)
-        return [e for e in self.events
+        return [e for e in self.ordered()
                 if e.source in wanted and e.t_s >= t_s and (until_s is None or e.t_s < until_s)
                 and (agv is None or e.agv in (agv, None))]
 
@@ -65,8 +70,8 @@ class _Rig(Protocol):
 COUNTER_REPORT_PERIOD_US = 1_000_000  # onboard loss counters are summed up in the log once a second
 SLIP_START_M_S = 0.05  # roller slip that counts as the wheels losing grip
 SLIP_END_M_S = 0.02
-SLIP_START_STEPS = 10  # physics steps (20 ms) above the start threshold
-SLIP_END_STEPS = 50  # physics steps (100 ms) below the end threshold
+SLIP_START_STEPS = 20_000 // rates.RATES["physics"].period_us  # 20 ms above the start threshold
+SLIP_END_STEPS = 100_000 // rates.RATES["physics"].period_us  # 100 ms below the end threshold
 
 
 @dataclass
@@ -87,6 +92,7 @@ class ReactionMonitor:
         self._tasks: dict[str, tuple[str, str | None]] = {}
         self._connections: dict[str, tuple[str, bool]] = {}
         self._stats: dict[str, int] = {}
+        self._fleet: FleetManager | None = None
         self._collisions_seen = 0
         self._slip: dict[str, _SlipWatch] = {}
         self._counters: dict[str, dict[str, int]] = {}
@@ -129,6 +135,11 @@ class ReactionMonitor:
         self._counters[serial] = counters
 
     def watch_fleet(self, fleet: FleetManager, now_us: int) -> None:
+        if fleet is not self._fleet:
+            if self._fleet is not None:
+                self.log.add(now_us, "fleet", None, "restart", "a new fleet manager took over the task database")
+            self._fleet = fleet
+            self._stats = dict(fleet.stats)  # a new manager counts from zero: no spurious "N -> 0"
         for task in fleet.tasks():
             key = (str(task.state), task.vehicle)
             if self._tasks.get(task.task_id) != key:

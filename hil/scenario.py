@@ -148,7 +148,7 @@ def scenario_from_fields(f: Fields, path: Path) -> Scenario:
     sensors.reject_unknown({"scanner_range_noise_m"})
     scanner_noise = (sensors.number("scanner_range_noise_m", min_value=0.0, max_value=1.0)
                      if sensors.has("scanner_range_noise_m") else None)
-    faults = parse_faults(f, tuple(a.serial_number for a in agvs), time_limit)
+    faults = parse_faults(f, tuple(a.serial_number for a in agvs), time_limit, layout.floor_size_m)
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:  # already read once by load_yaml_file; this only guards a race

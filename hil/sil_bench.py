@@ -55,6 +55,7 @@ class AgvRig:
     session: zenoh.Session
     truth: list[tuple[float, float, float, float]] = field(default_factory=list)  # t, x, y, yaw
     estimate: list[tuple[float, float, float, float]] = field(default_factory=list)
+    closest_pedestrian_m: float = math.inf  # centre to centre, sampled at 10 Hz
 
 
 class SilBench:
@@ -215,7 +216,12 @@ class SilBench:
             return
         t = now_us / 1e6
         if self.crowd is not None:
-            self.crowd_track.append((t, [(float(x), float(y)) for x, y in self.crowd.positions_m]))
+            people = [(float(x), float(y)) for x, y in self.crowd.positions_m]
+            self.crowd_track.append((t, people))
+            for rig in self.agvs:
+                body = rig.firmware.body
+                nearest = min((math.hypot(x - body.x_m, y - body.y_m) for x, y in people), default=math.inf)
+                rig.closest_pedestrian_m = min(rig.closest_pedestrian_m, nearest)
         for rig in self.agvs:
             body = rig.firmware.body
             rig.truth.append((t, body.x_m, body.y_m, body.yaw_rad))
@@ -314,6 +320,10 @@ class SilBench:
             "fleet": dict(sorted(self.fleet.stats.items())),
             "zenoh_foreign_messages_ignored": self.ledger.foreign_messages,
             "faults": self.injector.report(self.log),
+            "pedestrians": len(self.crowd.pedestrians) if self.crowd is not None else 0,
+            "pedestrian_closest_approach_m": {
+                rig.serial: round(rig.closest_pedestrian_m, 3) if math.isfinite(rig.closest_pedestrian_m) else None
+                for rig in self.agvs},
             "run_log_events": len(self.log.events),
             "agvs": per_agv,
             "tasks": [

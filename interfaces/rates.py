@@ -50,6 +50,9 @@ IMU_PERIOD_MS = 10
 BMS_PERIOD_MS = 100
 ESTOP_PERIOD_MS = 20
 SENSOR_STALE_TIMEOUT_MS = 100  # a plain-frame sensor silent this long is treated as lost
+LIFT_STATUS_PERIOD_MS = 50
+LIFT_STATUS_STALE_TIMEOUT_MS = 5 * LIFT_STATUS_PERIOD_MS  # onboard: a lift silent this long is lost
+LIFT_COMMAND_TIMEOUT_MS = 500  # the lift stops when commands are older: ten onboard navigation cycles
 
 # Fleet link (VDA 5050): state on every event and at least this often (the standard allows up to 30 s)
 STATE_MAX_INTERVAL_MS = 1000

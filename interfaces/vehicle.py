@@ -111,12 +111,20 @@ class ScannerSpec:
     mount_y_m: float = 0.0
     mount_height_m: float = 0.2  # above the floor: low enough to see another carrier's chassis
 
+    @property
+    def period_ms(self) -> int:
+        return round(1000.0 / self.rate_hz)
+
     def beam_angles_rad(self) -> tuple[float, ...]:
         """Beam directions in the body frame, first to last counter-clockwise, evenly spaced with
         the first and last beam at the edges of the field of view."""
         fov = math.radians(self.field_of_view_deg)
         n = self.beam_count
-        return tuple(-fov / 2 + fov * i / (n - 1) for i in range(n)) if n > 1 else (0.0,)
+        if n == 1:
+            return (0.0,)
+        # A full circle has no edges: n beams n gaps apart, else the first and last would coincide.
+        gaps = n if self.field_of_view_deg >= 360.0 else n - 1
+        return tuple(-fov / 2 + fov * i / gaps for i in range(n))
 
 
 @dataclass(frozen=True)
@@ -220,7 +228,7 @@ def _drive(f: Fields) -> DriveSpec:
         max_torque_permille=f.integer("max_torque_permille", min_value=1, max_value=32767),
         max_speed_rad_s=f.positive("max_speed_rad_s"),
         encoder_counts_per_rev=f.integer("encoder_counts_per_rev", min_value=4),
-        # at least two firmware ticks (1 ms): a faster current loop cannot be resolved
+        # from 0.2 ms: the step is exact (1 - exp(-dt/tau)), and a faster loop settles within one 1 ms tick anyway
         torque_time_constant_s=f.number("torque_time_constant_s", d.torque_time_constant_s, min_value=0.0002,
                                         max_value=0.1),
         torque_constant_nm_a=f.positive("torque_constant_nm_a", d.torque_constant_nm_a),
@@ -267,9 +275,12 @@ def _battery(f: Fields) -> BatterySpec:
 def _scanner(f: Fields) -> ScannerSpec:
     f.reject_unknown({"beam_count", "field_of_view_deg", "range_min_m", "range_max_m", "rate_hz", "range_noise_m",
                       "mount_x_m", "mount_y_m", "mount_height_m"})
+    # Imported here: interfaces.can.layout imports this module (wheel names).
+    from interfaces.can.layout import SCAN_MAX_BEAMS  # noqa: PLC0415
+
     d = ScannerSpec()
     spec = ScannerSpec(
-        beam_count=f.integer("beam_count", d.beam_count, min_value=1, max_value=64),
+        beam_count=f.integer("beam_count", d.beam_count, min_value=1, max_value=SCAN_MAX_BEAMS),
         field_of_view_deg=f.number("field_of_view_deg", d.field_of_view_deg, min_value=1.0, max_value=360.0),
         range_min_m=f.number("range_min_m", d.range_min_m, min_value=0.0),
         range_max_m=f.positive("range_max_m", d.range_max_m),
@@ -281,12 +292,21 @@ def _scanner(f: Fields) -> ScannerSpec:
     )
     if spec.range_min_m >= spec.range_max_m:
         raise f.error("range_min_m", f"below range_max_m ({spec.range_max_m})", spec.range_min_m)
+    _check_whole_ms(f, "rate_hz", spec.rate_hz)
     return spec
+
+
+def _check_whole_ms(f: Fields, key: str, rate_hz: float) -> None:
+    """Firmware runs on a 1 ms tick: a sample period must be a whole number of milliseconds."""
+    period_ms = 1000.0 / rate_hz
+    if abs(period_ms - round(period_ms)) > 1e-9:
+        raise f.error(key, "a rate whose period is a whole number of ms (e.g. 10, 12.5, 20, 50)", rate_hz)
 
 
 def _marker_reader(f: Fields) -> MarkerReaderSpec:
     f.reject_unknown({"read_radius_m", "rate_hz", "offset_noise_m", "angle_noise_rad", "mount_x_m", "mount_y_m"})
     d = MarkerReaderSpec()
+    _check_whole_ms(f, "rate_hz", f.number("rate_hz", d.rate_hz, min_value=1.0, max_value=1000.0))
     return MarkerReaderSpec(
         read_radius_m=f.positive("read_radius_m", d.read_radius_m),
         rate_hz=f.number("rate_hz", d.rate_hz, min_value=1.0, max_value=1000.0),

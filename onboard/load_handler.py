@@ -21,12 +21,12 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import Any
 
+from interfaces import rates
 from interfaces.can import layout
 from interfaces.can.lift import RESETTABLE_FAULTS, LiftCommand, LiftFault, LiftState
 from interfaces.vda5050 import actions
 from onboard.order_executor import LOAD_ACTIONS, ActionOutcome
 
-LIFT_STATUS_STALE_TIMEOUT_MS = 250  # five status periods
 LOAD_ACTION_TIMEOUT_S = 10.0  # a full stroke takes 1.5 s
 RESET_WAIT_MS = 300  # a lift still in FAULT this long after a RESET will not clear
 
@@ -120,7 +120,7 @@ class LoadHandler:
     """The executor's load device on a vehicle with a lift table (`order_executor.LoadDevice`)."""
 
     def __init__(self, send: Callable[[int, bytes], None],
-                 stale_timeout_ms: int = LIFT_STATUS_STALE_TIMEOUT_MS,
+                 stale_timeout_ms: int = rates.LIFT_STATUS_STALE_TIMEOUT_MS,
                  action_timeout_s: float = LOAD_ACTION_TIMEOUT_S) -> None:
         db = layout.sensor_database()
         self._command: Any = db.get_message_by_name(layout.LIFT_COMMAND_FRAME)

@@ -31,8 +31,10 @@ class CheckedRead:
 
 
 class MarkerCheck:
-    def __init__(self, markers: Iterable[FloorMarker], plausible_radius_m: float = DEFAULT_PLAUSIBLE_RADIUS_M) -> None:
+    def __init__(self, markers: Iterable[FloorMarker], camera_mount_xy_m: tuple[float, float] = (0.0, 0.0),
+                 plausible_radius_m: float = DEFAULT_PLAUSIBLE_RADIUS_M) -> None:
         self._map = {m.marker_id: m for m in markers}
+        self.camera_mount_xy_m = camera_mount_xy_m  # the camera's place in the body frame
         self.plausible_radius_m = plausible_radius_m
         self.accepted = 0
         self.unknown = 0
@@ -51,9 +53,10 @@ class MarkerCheck:
             self.unknown += 1
             self._last_refused = CheckedRead(reading, None, None, None, f"code {reading.marker_id} is not on the map")
             return self._last_refused
-        # The camera sees the code at an offset in the vehicle frame: the vehicle is the code minus that offset.
+        # The camera sees the code at an offset in the vehicle frame: the vehicle's centre is the code minus
+        # that offset and minus the camera's mount.
         c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-        ox, oy = reading.offset_x_m, reading.offset_y_m
+        ox, oy = reading.offset_x_m + self.camera_mount_xy_m[0], reading.offset_y_m + self.camera_mount_xy_m[1]
         implied_x = marker.x_m - (c * ox - s * oy)
         implied_y = marker.y_m - (s * ox + c * oy)
         distance = math.hypot(implied_x - x_m, implied_y - y_m)

@@ -10,7 +10,7 @@ from typing import Any
 from interfaces import rates
 from interfaces.can import layout
 
-SCAN_STALE_TIMEOUT_MS = 250  # 2.5 periods of a 10 Hz scanner: one lost scan is tolerated, two are not
+SCAN_STALE_PERIODS = 2.5  # one lost scan is tolerated, two are not (250 ms at 10 Hz)
 
 
 @dataclass
@@ -81,8 +81,9 @@ class ScannerChannel:
     scans repeat the last number (a scanner stuck resending), `frozen` ones carry a new number over
     exactly the ranges of the one before (a pipeline stuck while the counter runs)."""
 
-    def __init__(self, message: Any) -> None:
+    def __init__(self, message: Any, scan_period_ms: int = 100) -> None:
         self._message = message
+        self.stale_after_us = round(SCAN_STALE_PERIODS * scan_period_ms * 1000)
         self.name: str = message.name
         self.frame_id: int = message.frame_id
         self.range_step_m: float = message.get_signal_by_name("range_0").scale
@@ -101,8 +102,8 @@ class ScannerChannel:
     def last_us(self) -> int | None:
         return None if self.latest_scan is None else self.latest_scan.time_us
 
-    def fresh(self, now_us: int, timeout_ms: int = SCAN_STALE_TIMEOUT_MS) -> bool:
-        return self.latest_scan is not None and now_us - self.latest_scan.time_us <= timeout_ms * 1000
+    def fresh(self, now_us: int) -> bool:
+        return self.latest_scan is not None and now_us - self.latest_scan.time_us <= self.stale_after_us
 
     def handle(self, data: bytes, now_us: int) -> None:
         if len(data) != self._message.length:
@@ -183,7 +184,7 @@ class ScannerChannel:
 class SensorFrames:
     """The onboard view of the IMU, BMS, e-stop, marker-reader and laser-scanner frames."""
 
-    def __init__(self) -> None:
+    def __init__(self, scan_period_ms: int = 100) -> None:
         db = layout.sensor_database()
         self._messages: dict[int, Any] = {}
         self.channels: dict[int, SensorChannel] = {}
@@ -197,7 +198,7 @@ class SensorFrames:
         self.marker = self.channels[db.get_message_by_name(layout.MARKER_FRAME).frame_id]
         # The last decoded code; a frame without one (no code in view) only keeps the marker channel fresh.
         self.latest_marker: MarkerReading | None = None
-        self.scanner = ScannerChannel(db.get_message_by_name(layout.SCANNER_FRAME))
+        self.scanner = ScannerChannel(db.get_message_by_name(layout.SCANNER_FRAME), scan_period_ms)
 
     def handle(self, cob_id: int, data: bytes, now_us: int) -> bool:
         if cob_id == self.scanner.frame_id:

@@ -2,9 +2,9 @@
 
 BOOT until the drives are operational and the sensors speak; IDLE or AUTO (driving an order) while
 healthy; FAULT, latched, on anything the vehicle cannot drive safely with (drive fault, lost
-heartbeat, stale IMU or e-stop monitor, a laser scanner that is silent, covered, faulty or stuck);
-ESTOP while the e-stop is pressed and until it is released and a resume is asked for. Only AUTO
-lets the motion layer move the vehicle.
+heartbeat, stale IMU, e-stop monitor or lift table, a laser scanner that is silent, covered, faulty
+or stuck); ESTOP while the e-stop is pressed and until it is released and a resume is asked for.
+Only AUTO lets the motion layer move the vehicle.
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ class Health:
     scanner_fresh: bool = True
     scanner_usable: bool = True  # the last scan's status: window clean, safety outputs on
     scanner_frozen: bool = False  # scans keep repeating while the vehicle moves: the scanner is stuck
+    lift_fresh: bool = True  # the lift table reports (a vehicle without one: always)
 
 
 class Supervisor:
@@ -77,6 +78,9 @@ class Supervisor:
             if not h.scanner_usable:
                 self._latch("scannerFault", "laser scanner reports a covered window or a fault",
                             ("sensor", "scanner"))
+            if not h.lift_fresh:
+                # A table last heard of mid-travel may stand half raised: the vehicle must not move.
+                self._latch("sensorStale", "lift table status stopped arriving", ("sensor", "lift"))
             if h.scanner_frozen:
                 self._latch("sensorStale", "laser scanner repeats the same scan while the vehicle moves",
                             ("sensor", "scanner"))
@@ -89,7 +93,7 @@ class Supervisor:
             return Mode.ESTOP
         self._resume_requested = False
         if not self._booted:
-            if not (h.drives_operational and h.imu_fresh and h.estop_fresh and h.scanner_fresh):
+            if not (h.drives_operational and h.imu_fresh and h.estop_fresh and h.scanner_fresh and h.lift_fresh):
                 return Mode.BOOT
             self._booted = True
         return Mode.AUTO if has_work else Mode.IDLE

@@ -106,7 +106,7 @@ class OnboardComputer:
         self.clock = clock
         self.can = CanInterface(bus)
         self.master = CanopenMaster(self.can.send, config=config.master)
-        self.sensors = SensorFrames()
+        self.sensors = SensorFrames(scan_period_ms=spec.scanner.period_ms)
         self.can.route_to(self.master, self.sensors)
         self.lift = LoadHandler(self.can.send) if config.has_lift else None
         if self.lift is not None:
@@ -118,7 +118,8 @@ class OnboardComputer:
         self.follower = RouteFollower(spec.limits, config.follower)
         self.executor = OrderExecutor(config.map_id, config.start_node_id, load_device=self.lift)
         self.supervisor = Supervisor()
-        self.markers = MarkerCheck(config.floor_markers)
+        camera = spec.marker_reader
+        self.markers = MarkerCheck(config.floor_markers, (camera.mount_x_m, camera.mount_y_m))
         self._marker_errors: list[Error] = []
         self.link = FleetLink(transport, clock, config.manufacturer, config.serial_number)
         self.timers = {g.name: GroupTimer(g) for g in ONBOARD_GROUPS}
@@ -392,6 +393,7 @@ class OnboardComputer:
             scanner_fresh=scanner.fresh(now_us),
             scanner_usable=scan is None or scan.usable,
             scanner_frozen=moving and scanner.frozen_in_a_row >= FROZEN_SCANS_LIMIT,
+            lift_fresh=self.lift is None or self.lift.fresh(now_us),
         )
 
     def timing_summary(self) -> dict[str, Any]:

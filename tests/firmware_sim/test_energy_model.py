@@ -83,7 +83,7 @@ def test_energy_per_metre_is_linear_in_mass_with_the_seed_slope() -> None:
     slope, intercept = np.polyfit(MASSES_KG, per_m, 1)
     volts = spec.battery.nominal_voltage_v
     seed_slope = SEED_SLOPE_A_PER_KG * volts / SPEED_M_S  # J per metre and kg
-    assert slope == pytest.approx(seed_slope, rel=0.10)
+    assert slope == pytest.approx(seed_slope, rel=0.02)  # measured -0.8 % (decision 21)
     # linear, as the seed's model: the three points on one line
     fitted = np.polyval([slope, intercept], MASSES_KG)
     assert np.max(np.abs(fitted - per_m)) < 0.005 * min(per_m)

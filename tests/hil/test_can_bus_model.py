@@ -356,12 +356,22 @@ def test_a_higher_priority_frame_queued_during_the_failed_attempt_goes_before_th
     bus.enqueue(0, 0x300, bytes(8), "retry", sender="a")
     bus.advance(20)
     bus.enqueue(20, 0x100, b"", "urgent", sender="b")
-    bus.inject_error_frames(1, arbitration_id=0x300)  # and the retry fails once more
+    bus.inject_error_frames(1, arbitration_id=0x300)  # spent on first attempts only: the retry is not hit
     bus.advance(10_000)
     assert rec.names == ["urgent", "retry"]
-    assert bus.error_frames == 2 and bus.retransmissions == 2
+    assert bus.error_frames == 1 and bus.retransmissions == 1
     report = bus.report(10_000)
-    assert report["error_frames"] == 2 and report["retransmissions"] == 2
+    assert report["error_frames"] == 1 and report["retransmissions"] == 1
+
+
+def test_the_next_n_frames_are_n_different_frames_each_destroyed_once() -> None:
+    bus, rec = _bus()
+    bus.inject_error_frames(2)
+    for i in range(3):
+        bus.enqueue(0, 0x181 + i, bytes(8), f"f{i}", sender=f"s{i}")
+    bus.advance(10_000)
+    assert rec.names == ["f0", "f1", "f2"]
+    assert (bus.error_frames, bus.retransmissions, bus.frames_transmitted) == (2, 2, 3)
 
 
 def test_random_errors_repeat_with_the_seed() -> None:

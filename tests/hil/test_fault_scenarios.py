@@ -5,7 +5,9 @@ Each run stops a few seconds after its fault ends (the full scenarios run with `
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -19,60 +21,97 @@ from hil.sil_bench import SilBench
 pytestmark = pytest.mark.slow
 
 FAULTS_DIR = SCENARIOS_DIR / "faults"
-Check = Callable[[list[LogEvent], dict[str, Any]], bool]
 
 
-def _onboard(events: list[LogEvent], event: str, words: str) -> bool:
-    return any(e.source == "onboard" and e.agv == "agv1" and e.event == event and words in e.detail for e in events)
+@dataclass(frozen=True)
+class Probe:
+    """What the bench's parts say at one instant (taken just before the fault and at the end)."""
+
+    imu_bias_rad_s: float  # the IMU's true gyro bias (firmware)
+    ekf_bias_rad_s: float  # the EKF's estimate of it (onboard)
+    bms_voltage_v: float  # the pack voltage onboard decoded from BMS_STATUS
+
+
+def probe(bench: SilBench) -> Probe:
+    rig = bench.rig("agv1")
+    return Probe(rig.firmware.imu.gyro_bias_rad_s, rig.computer.ekf.gyro_bias_rad_s,
+                 float(rig.computer.sensors.bms.values.get("voltage", math.nan)))
+
+
+@dataclass(frozen=True)
+class Run:
+    events: list[LogEvent]
+    summary: dict[str, Any]
+    before: Probe
+    after: Probe
+
+
+Check = Callable[[Run], bool]
+
+
+def _onboard(run: Run, event: str, words: str) -> bool:
+    return any(e.source == "onboard" and e.agv == "agv1" and e.event == event and words in e.detail
+               for e in run.events)
 
 
 def _fault_and_requeue(error: str) -> Check:
-    def check(events: list[LogEvent], summary: dict[str, Any]) -> bool:
-        return (_onboard(events, "mode", "FAULT") and _onboard(events, "error+", error)
-                and any(e.source == "fleet" and "requeued" in e.detail for e in events))
+    def check(run: Run) -> bool:
+        return (_onboard(run, "mode", "FAULT") and _onboard(run, "error+", error)
+                and any(e.source == "fleet" and "requeued" in e.detail for e in run.events))
     return check
 
 
 def _bus(key: str, counted: str) -> Check:
     """The bus model did it, and the vehicle noticed (its loss counters grew) or did not need to."""
-    def check(events: list[LogEvent], summary: dict[str, Any]) -> bool:
-        noticed = not counted or _onboard(events, "counters", counted)
-        return bool(summary["agvs"]["agv1"]["can_bus"][key] > 0 and noticed)
+    def check(run: Run) -> bool:
+        noticed = not counted or _onboard(run, "counters", counted)
+        return bool(run.summary["agvs"]["agv1"]["can_bus"][key] > 0 and noticed)
     return check
 
 
-def _no_fault(events: list[LogEvent], summary: dict[str, Any]) -> bool:
-    return not _onboard(events, "mode", "FAULT")
+def _bias_followed(run: Run) -> bool:
+    """The IMU's bias jumped by the step and the EKF's bias state moved the same way, without a fault."""
+    step = run.after.imu_bias_rad_s - run.before.imu_bias_rad_s
+    followed = run.after.ekf_bias_rad_s - run.before.ekf_bias_rad_s
+    return abs(step - 0.02) < 0.002 and followed > 0.005 and not _onboard(run, "mode", "FAULT")
 
 
-def _slip(events: list[LogEvent], summary: dict[str, Any]) -> bool:
-    return any(e.source == "plant" and e.agv == "agv1" and e.event == "slip+" for e in events)
+def _voltage_sagged(run: Run) -> bool:
+    return run.before.bms_voltage_v - run.after.bms_voltage_v > 5.0 and not _onboard(run, "mode", "FAULT")
 
 
-def _estop_and_resume(events: list[LogEvent], summary: dict[str, Any]) -> bool:
-    modes = [e.detail for e in events if e.source == "onboard" and e.agv == "agv1" and e.event == "mode"]
-    return modes[-2:] == ["ESTOP", "AUTO"] and any(e.source == "bench" and "resume" in e.detail for e in events)
+def _slip(run: Run) -> bool:
+    return any(e.source == "plant" and e.agv == "agv1" and e.event == "slip+" for e in run.events)
 
 
-def _pedestrian(events: list[LogEvent], summary: dict[str, Any]) -> bool:
-    return any(e.source == "fault" and "pedestrian" in e.detail for e in events)
+def _estop_and_resume(run: Run) -> bool:
+    modes = [e.detail for e in run.events if e.source == "onboard" and e.agv == "agv1" and e.event == "mode"]
+    return modes[-2:] == ["ESTOP", "AUTO"] and any(e.source == "bench" and "resume" in e.detail for e in run.events)
 
 
-EXPECTED: dict[str, tuple[float, Check]] = {  # fault -> (how long to run after its start, what must show)
+def _crossing(run: Run) -> bool:
+    """Someone really crossed in front of agv1: the crowd's track passes within 1.5 m of the AGV's path
+    ahead of it (or there is a contact, which the log then shows)."""
+    return any(e.source == "fault" and "steps into the path" in e.detail for e in run.events) and (
+        run.summary["pedestrian_closest_approach_m"]["agv1"] < 1.5
+        or any(e.source == "plant" and "pedestrian" in e.detail for e in run.events))
+
+
+EXPECTED: dict[str, tuple[float, Check]] = {  # fault -> (when to stop, seconds after its start; what must show)
     "drive_fault": (3.0, _fault_and_requeue("driveFault")),
-    "node_silence": (3.0, _fault_and_requeue("heartbeat")),
-    "can_frame_loss": (4.0, _bus("lost", "lost +")),
-    "can_loss_burst": (3.0, _fault_and_requeue("")),
+    "node_silence": (6.0, _fault_and_requeue("heartbeat")),
+    "can_frame_loss": (24.0, _bus("lost", "lost +")),
+    "can_loss_burst": (3.0, _fault_and_requeue("pdoTimeout")),
     "can_error_frames": (2.0, _bus("retransmissions", "")),
-    "imu_bias_step": (3.0, _no_fault),
-    "encoder_dropout": (3.0, _fault_and_requeue("driveFault")),
+    "imu_bias_step": (20.0, _bias_followed),
+    "encoder_dropout": (3.5, _fault_and_requeue("driveFault")),
     "slippery_patch": (12.0, _slip),
-    "scanner_blinded": (2.0, _fault_and_requeue("scannerFault")),
+    "scanner_blinded": (6.0, _fault_and_requeue("scannerFault")),
     "scanner_stuck": (2.0, _fault_and_requeue("scanner")),
-    "marker_misread": (6.0, lambda events, summary: _onboard(events, "error+", "floorMarkerRefused")),
-    "battery_sag": (2.0, _no_fault),
-    "estop": (8.0, _estop_and_resume),
-    "pedestrian_step_in": (4.0, _pedestrian),
+    "marker_misread": (6.0, lambda run: _onboard(run, "error+", "floorMarkerRefused")),
+    "battery_sag": (3.0, _voltage_sagged),
+    "estop": (12.0, _estop_and_resume),
+    "pedestrian_step_in": (4.0, _crossing),
 }
 
 
@@ -84,19 +123,21 @@ def test_there_is_one_scenario_per_fault_of_the_catalogue() -> None:
 def test_fault_scenario_shows_the_fault_and_the_reaction(fault: str, tmp_path: Path) -> None:
     scenario = load_scenario(FAULTS_DIR / f"{fault}.yaml")
     (spec,) = scenario.faults
-    after_s, shows = EXPECTED[fault]
+    stop_after_s, shows = EXPECTED[fault]
     bench = SilBench(scenario, db_path=tmp_path / "fleet.sqlite")
     try:
-        bench.run(until_s=spec.at_s + (spec.duration_s or 0.0) + after_s)
-        summary = bench.summary()
-        events = bench.log.events
+        if spec.at_s > 0.5:
+            bench.run(until_s=spec.at_s - 0.5)
+        before = probe(bench)
+        bench.run(until_s=spec.at_s + stop_after_s)
+        run = Run(bench.log.ordered(), bench.summary(), before, probe(bench))
     finally:
         bench.close()
-    injected = [e for e in events if e.source == "fault" and e.event == "inject"]
+    injected = [e for e in run.events if e.source == "fault" and e.event == "inject"]
     assert len(injected) == 1 and injected[0].t_s == spec.at_s
-    if spec.duration_s is not None:
-        assert any(e.source == "fault" and e.event == "end" for e in events)
-    (report,) = summary["faults"]
+    if spec.duration_s is not None and spec.duration_s < stop_after_s:
+        assert any(e.source == "fault" and e.event == "end" for e in run.events)
+    (report,) = run.summary["faults"]
     assert report["fault"] == fault
-    log_text = "\n".join(f"{e.t_s} {e.source} {e.agv} {e.event}: {e.detail}" for e in events)
-    assert shows(events, summary), log_text
+    log_text = "\n".join(f"{e.t_s} {e.source} {e.agv} {e.event}: {e.detail}" for e in run.events)
+    assert shows(run), f"{run.before} -> {run.after}\n{log_text}"

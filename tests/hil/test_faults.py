@@ -42,7 +42,7 @@ def test_every_fault_of_the_catalogue_parses_and_they_come_sorted_by_time(tmp_pa
         "{at_s: 6, agv: agv1, fault: encoder_dropout, drive: front_left, duration_s: 0.3}",
         "{at_s: 1, fault: slippery_patch, min: [1, 1], max: [3, 2], friction_coefficient: 0.1}",
         "{at_s: 7, agv: agv1, fault: scanner_blinded, duration_s: 2}",
-        "{at_s: 7, agv: agv1, fault: scanner_stuck}",
+        "{at_s: 10, agv: agv1, fault: scanner_stuck}",
         "{at_s: 8, agv: agv1, fault: marker_misread, count: 2, wrong_id: 999}",
         "{at_s: 8, agv: agv1, fault: battery_sag, voltage_drop_v: 4}",
         "{at_s: 10, agv: agv1, fault: estop, duration_s: 3, resume: false}",
@@ -81,7 +81,9 @@ def test_every_fault_of_the_catalogue_parses_and_they_come_sorted_by_time(tmp_pa
         ("{at_s: 1, fault: slippery_patch, min: [3, 1], max: [2, 2], friction_coefficient: 0.1}",
          "faults[0].max", "north-east"),
         ("{at_s: 1, fault: slippery_patch, min: [1, 1], max: [2, 2], friction_coefficient: 0}",
-         "faults[0].friction_coefficient", "(0, 2]"),
+         "faults[0].friction_coefficient", "> 0.0"),
+        ("{at_s: 1, fault: slippery_patch, min: [14, 8], max: [17, 9], friction_coefficient: 0.1}",
+         "faults[0].max", "a patch on the floor (0..16, 0..10)"),
         ("{at_s: 100, agv: agv1, fault: estop}", "faults[0].at_s", "before the scenario's time_limit_s"),
         ("{at_s: 1, agv: agv1, fault: estop, color: red}", "faults[0].color", "one of the known fields"),
         ("{at_s: 1, agv: agv1, fault: node_silence, node: toaster}", "faults[0].node", "one of"),
@@ -92,3 +94,28 @@ def test_a_bad_fault_entry_is_a_load_time_error(tmp_path: Path, entry: str, fiel
         load(tmp_path, entry)
     message = str(err.value)
     assert "scenario.yaml" in message and f"scenario.{field}" in message and expected in message, message
+
+
+@pytest.mark.parametrize(
+    ("first", "second", "clash"),
+    [
+        ("{at_s: 1, agv: agv1, fault: scanner_blinded, duration_s: 5}", "{at_s: 3, agv: agv1, fault: scanner_stuck}",
+         True),
+        ("{at_s: 1, agv: agv1, fault: scanner_blinded, duration_s: 2}", "{at_s: 3, agv: agv1, fault: scanner_stuck}",
+         False),
+        ("{at_s: 1, agv: agv1, fault: can_frame_loss, rate: 0.1}", "{at_s: 50, agv: agv1, fault: can_frame_loss, "
+         "rate: 0.2, duration_s: 1}", True),
+        ("{at_s: 1, agv: agv1, fault: node_silence, node: imu, duration_s: 5}",
+         "{at_s: 2, agv: agv1, fault: node_silence, node: bms, duration_s: 5}", False),
+        ("{at_s: 1, agv: agv1, fault: drive_fault, drive: front_left}",
+         "{at_s: 1, agv: agv1, fault: drive_fault, drive: front_left, kind: overcurrent}", False),
+    ],
+)
+def test_two_faults_that_restore_the_same_part_may_not_overlap(tmp_path: Path, first: str, second: str,
+                                                                clash: bool) -> None:
+    if not clash:
+        assert len(load(tmp_path, first, second).faults) == 2
+        return
+    with pytest.raises(ConfigError) as err:
+        load(tmp_path, first, second)
+    assert "scenario.faults[1].at_s" in str(err.value) and "a time outside fault #0" in str(err.value)

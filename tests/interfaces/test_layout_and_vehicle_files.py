@@ -116,6 +116,10 @@ def test_the_new_device_fields_are_optional(tmp_path: Path) -> None:
         ("polarisation_time_constant_s: 60.0", "polarisation_time_constant_s: 0",
          "vehicle.battery.polarisation_time_constant_s"),
         ("heat_capacity_j_k: 15000.0", "heat_capacity_j_k: -5", "vehicle.battery.heat_capacity_j_k"),
+        ("beam_count: 24", "beam_count: 61", "vehicle.sensors.scanner.beam_count"),
+        ("      rate_hz: 10.0", "      rate_hz: 15.0", "vehicle.sensors.scanner.rate_hz"),
+        ("      rate_hz: 50.0", "      rate_hz: 30.0", "vehicle.sensors.marker_reader.rate_hz"),
+        ("range_min_m: 0.05", "range_min_m: 12.0", "vehicle.sensors.scanner.range_min_m"),
     ],
 )
 def test_bad_vehicle_fields(tmp_path: Path, old: str, new: str, field: str) -> None:
@@ -126,3 +130,12 @@ def test_bad_vehicle_fields(tmp_path: Path, old: str, new: str, field: str) -> N
     with pytest.raises(ConfigError) as err:
         load_vehicle(path)
     assert str(err.value).startswith(f"{path}: field '{field}'"), str(err.value)
+
+
+def test_scanner_beams_fan_out_evenly_and_a_full_circle_has_no_double_beam() -> None:
+    spec = load_vehicle(DEFAULT_VEHICLE_FILE).scanner
+    angles = spec.beam_angles_rad()
+    assert len(angles) == 24 and math.degrees(angles[0]) == pytest.approx(-175.0)
+    assert math.degrees(angles[-1]) == pytest.approx(175.0) and spec.period_ms == 100
+    full = dataclasses.replace(spec, field_of_view_deg=360.0, beam_count=8)
+    assert [round(math.degrees(a)) for a in full.beam_angles_rad()] == [-180, -135, -90, -45, 0, 45, 90, 135]

@@ -52,3 +52,10 @@ def test_a_valid_code_far_from_the_estimate_is_implausible() -> None:
     result = check.check(read(8), 4.0, 2.0, 0.0)  # the vehicle knows it stands at A2; code 8 lies at A3
     assert result is not None and result.marker is None and "4.00 m" in result.reason
     assert check.implausible == 1 and len(check.errors(1_000)) == 1
+
+
+def test_the_camera_mount_is_part_of_the_implied_position() -> None:
+    check = MarkerCheck(MAP, camera_mount_xy_m=(0.2, 0.0))  # camera 0.2 m ahead of the centre
+    result = check.check(read(7, 0.0, 0.0), 3.8, 2.0, 0.0)  # so the centre stands 0.2 m behind the code
+    assert result is not None and result.marker is MAP[0]
+    assert (result.implied_x_m, result.implied_y_m) == (pytest.approx(3.8), pytest.approx(2.0))

@@ -185,3 +185,12 @@ def test_boot_waits_for_the_scanner() -> None:
     assert sup.update(0, health(scanner_fresh=False), True) is Mode.BOOT
     assert sup.faults == []
     assert sup.update(1, HEALTHY, True) is Mode.AUTO
+
+
+def test_a_silent_lift_table_latches_fault_and_boot_waits_for_it() -> None:
+    sup = Supervisor()
+    assert sup.update(0, health(lift_fresh=False), True) is Mode.BOOT
+    assert sup.update(1, HEALTHY, True) is Mode.AUTO
+    assert sup.update(2, health(lift_fresh=False), True) is Mode.FAULT
+    (error,) = sup.errors()
+    assert error.error_type == "sensorStale" and refs(error) == {"sensor": "lift"}
