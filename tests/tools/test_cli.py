@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -46,7 +47,7 @@ def test_sil_run_writes_the_run_folder_and_repeats_in_another_process(tmp_path: 
     first, second = (json.loads((d / "summary.json").read_text()) for d in (out, tmp_path / "again"))
     assert deterministic_part(first) == deterministic_part(second)
     assert (out / "trajectories.csv").read_bytes() == (tmp_path / "again" / "trajectories.csv").read_bytes()
-    assert "tasks done / total            2 / 2" in result.stdout
+    assert re.search(r"tasks done / total +2 / 2\n", result.stdout), result.stdout
     assert "real-time factor" in result.stdout
     summary = json.loads((out / "summary.json").read_text())
     assert summary["tasks_done"] == 2 and summary["collisions"] == 0
