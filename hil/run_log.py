@@ -17,6 +17,7 @@ from typing import Any, Protocol
 from firmware_sim.plant import Plant
 from fleet_manager.manager import FleetManager
 from interfaces import rates
+from onboard.protective_field import FieldState
 from onboard.vehicle_computer import OnboardComputer
 
 
@@ -96,6 +97,7 @@ class ReactionMonitor:
         self._collisions_seen = 0
         self._slip: dict[str, _SlipWatch] = {}
         self._counters: dict[str, dict[str, int]] = {}
+        self._field: dict[str, tuple[bool, bool]] = {}  # (protective stop, warning) as last logged
         self._next_counter_report_us = COUNTER_REPORT_PERIOD_US
 
     def watch_onboard(self, rigs: Iterable[_Rig], now_us: int) -> None:
@@ -113,10 +115,28 @@ class ReactionMonitor:
             for error_type, level, description in sorted(before - now):
                 self.log.add(now_us, "onboard", rig.serial, "error-", f"{error_type} ({level}): {description}")
             self._errors[rig.serial] = now
+            self._watch_field(rig.serial, computer, now_us)
         if now_us >= self._next_counter_report_us:
             self._next_counter_report_us += COUNTER_REPORT_PERIOD_US
             for rig in rigs:
                 self._report_counters(rig.serial, rig.computer, now_us)
+
+    def _watch_field(self, serial: str, computer: OnboardComputer, now_us: int) -> None:
+        latch = computer.field_latch
+        key = (latch.stopping, latch.state is FieldState.WARNING)
+        before = self._field.get(serial, (False, False))
+        if key == before:
+            return
+        self._field[serial] = key
+        verdict = latch.last_verdict
+        nearest = None if verdict is None else verdict.nearest_ahead_m
+        near = "" if nearest is None else f", nearest {nearest:.2f} m"
+        if key[0] and not before[0]:
+            self.log.add(now_us, "onboard", serial, "field", f"protective stop{near}")
+        elif before[0] and not key[0]:
+            self.log.add(now_us, "onboard", serial, "field", "protective field clear: moving again")
+        if key[1] and not before[1]:
+            self.log.add(now_us, "onboard", serial, "field", f"warning field: speed capped{near}")
 
     def _report_counters(self, serial: str, computer: OnboardComputer, now_us: int) -> None:
         """What the vehicle noticed of a bad bus or a bad sensor: the growth of its loss counters."""

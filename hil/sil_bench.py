@@ -121,7 +121,7 @@ class SilBench:
         config = OnboardConfig(
             manufacturer=sc.vehicle.manufacturer, serial_number=serial, map_id=sc.layout.map_id,
             start_x_m=node.x_m, start_y_m=node.y_m, start_yaw_rad=node.theta_rad, start_node_id=start_node,
-            floor_markers=sc.layout.markers,
+            floor_markers=sc.layout.markers, layout=sc.layout,
         )
         # The onboard computer's controller sends in FIFO order, as Linux SocketCAN does: its RPDOs go out
         # before the SYNC that latches them, whatever their identifiers.

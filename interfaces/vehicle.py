@@ -140,6 +140,23 @@ class MarkerReaderSpec:
 
 
 @dataclass(frozen=True)
+class SafetySpec:
+    """The protective and warning fields the scanner keeps clear (onboard/protective_field.py).
+
+    Stopping distance at speed v: v * reaction_time_s + v^2 / (2 stop_decel_m_s2). The reaction time
+    covers the scanner period, the decision and the drives' torque response."""
+
+    reaction_time_s: float = 0.2
+    stop_decel_m_s2: float = 1.5  # the protective stop; well inside the floor's grip (0.6 g on mu 0.6)
+    protective_margin_m: float = 0.15  # added ahead of the stopping distance and on both sides
+    warning_speed_m_s: float = 0.3  # the speed allowed while the warning field is occupied
+    warning_time_s: float = 1.5  # the warning field reaches this long at full speed beyond the protective
+    warning_lateral_m: float = 1.5  # the warning field is this much wider than the lane on each side
+    restart_delay_s: float = 1.0  # the protective field clear this long before the vehicle moves again
+    estop_distance_m: float = 0.5  # the most an e-stop press at full speed may travel before standstill
+
+
+@dataclass(frozen=True)
 class VehicleSpec:
     manufacturer: str
     series_name: str
@@ -150,6 +167,7 @@ class VehicleSpec:
     battery: BatterySpec
     scanner: ScannerSpec
     marker_reader: MarkerReaderSpec
+    safety: SafetySpec
     source: str  # the file it came from, for error messages and the run record
 
 
@@ -160,7 +178,8 @@ def load_vehicle(path: Path = DEFAULT_VEHICLE_FILE) -> VehicleSpec:
 
 
 def vehicle_from_fields(v: Fields) -> VehicleSpec:
-    v.reject_unknown({"manufacturer", "series_name", "chassis", "wheels", "drive", "limits", "battery", "sensors"})
+    v.reject_unknown({"manufacturer", "series_name", "chassis", "wheels", "drive", "limits", "battery", "sensors",
+                      "safety"})
     c = v.mapping("chassis")
     c.reject_unknown({"length_m", "width_m", "height_m", "mass_kg"})
     w = v.mapping("wheels")
@@ -209,6 +228,7 @@ def vehicle_from_fields(v: Fields) -> VehicleSpec:
         battery=_battery(b),
         scanner=_scanner(sensors.mapping("scanner", {})),
         marker_reader=_marker_reader(sensors.mapping("marker_reader", {})),
+        safety=_safety(v.mapping("safety", {})),
         source=v.source,
     )
     if spec.wheels.half_wheelbase_m * 2 > spec.chassis.length_m:
@@ -314,4 +334,20 @@ def _marker_reader(f: Fields) -> MarkerReaderSpec:
         angle_noise_rad=f.number("angle_noise_rad", d.angle_noise_rad, min_value=0.0),
         mount_x_m=f.number("mount_x_m", d.mount_x_m),
         mount_y_m=f.number("mount_y_m", d.mount_y_m),
+    )
+
+
+def _safety(f: Fields) -> SafetySpec:
+    f.reject_unknown({"reaction_time_s", "stop_decel_m_s2", "protective_margin_m", "warning_speed_m_s",
+                      "warning_time_s", "warning_lateral_m", "restart_delay_s", "estop_distance_m"})
+    d = SafetySpec()
+    return SafetySpec(
+        reaction_time_s=f.number("reaction_time_s", d.reaction_time_s, min_value=0.0, max_value=2.0),
+        stop_decel_m_s2=f.positive("stop_decel_m_s2", d.stop_decel_m_s2),
+        protective_margin_m=f.number("protective_margin_m", d.protective_margin_m, min_value=0.0, max_value=2.0),
+        warning_speed_m_s=f.number("warning_speed_m_s", d.warning_speed_m_s, min_value=0.0),
+        warning_time_s=f.number("warning_time_s", d.warning_time_s, min_value=0.0, max_value=10.0),
+        warning_lateral_m=f.number("warning_lateral_m", d.warning_lateral_m, min_value=0.0, max_value=5.0),
+        restart_delay_s=f.number("restart_delay_s", d.restart_delay_s, min_value=0.0, max_value=60.0),
+        estop_distance_m=f.positive("estop_distance_m", d.estop_distance_m),
     )

@@ -48,6 +48,8 @@ class TwistProfile:
         self._velocity = np.zeros(_DOFS)
         self._accel = np.zeros(_DOFS)
         self._target = np.zeros(_DOFS)
+        self._requested = np.zeros(_DOFS)  # what set_target asked for, before the speed cap
+        self.speed_cap_m_s = math.inf
         self._write_state()
         self._input.target_velocity = [0.0] * _DOFS
         self._input.target_acceleration = [0.0] * _DOFS
@@ -57,7 +59,22 @@ class TwistProfile:
         target = np.array([vx_m_s, vy_m_s, yaw_rate_rad_s], dtype=np.float64)
         if not np.all(np.isfinite(target)):
             raise ValueError(f"target twist must be finite, got {target.tolist()}")
-        self._target = np.clip(target, -self._max_speed, self._max_speed)
+        self._requested = target
+        self._apply_target()
+
+    def set_speed_cap(self, cap_m_s: float) -> None:
+        """Limit the translational speed of the target (whatever set_target asks), keeping its direction;
+        math.inf lifts the cap. A safety field sets it below the route follower."""
+        if cap_m_s != self.speed_cap_m_s:
+            self.speed_cap_m_s = cap_m_s
+            self._apply_target()
+
+    def _apply_target(self) -> None:
+        target = np.clip(self._requested, -self._max_speed, self._max_speed)
+        speed = math.hypot(target[0], target[1])
+        if speed > self.speed_cap_m_s:
+            target[:2] *= self.speed_cap_m_s / speed
+        self._target = target
         self._input.target_velocity = self._target.tolist()
 
     def step(self) -> tuple[float, float, float]:
@@ -74,6 +91,21 @@ class TwistProfile:
         else:
             self.ruckig_errors += 1
             self._acceleration_limited_step()
+        return self.current
+
+    def brake(self, decel_m_s2: float, yaw_decel_rad_s2: float) -> tuple[float, float, float]:
+        """One step of a protective stop: the translation slows along its direction at `decel_m_s2`,
+        the yaw rate at `yaw_decel_rad_s2` (no jerk limit: a stop distance is only as good as the
+        deceleration it assumes). The state stays consistent for ruckig to take over afterwards."""
+        v = self._velocity
+        speed = math.hypot(v[0], v[1])
+        scale = max(0.0, speed - decel_m_s2 * self.dt_s) / speed if speed > 0.0 else 0.0
+        yaw = math.copysign(max(0.0, abs(v[2]) - yaw_decel_rad_s2 * self.dt_s), v[2])
+        new = np.array([v[0] * scale, v[1] * scale, yaw])
+        # Standing, the profile restarts from rest: a leftover deceleration would only jerk the start.
+        self._accel = (new - v) / self.dt_s if new.any() else np.zeros(_DOFS)
+        self._velocity = new
+        self._write_state()
         return self.current
 
     def stop_immediately(self) -> None:

@@ -18,7 +18,7 @@ import can
 import numpy as np
 
 from interfaces import rates
-from interfaces.layout import FloorMarker
+from interfaces.layout import FloorMarker, Layout
 from interfaces.transport import Clock, Transport
 from interfaces.vda5050 import (
     ActionState,
@@ -51,8 +51,10 @@ from onboard.marker_check import MarkerCheck
 from onboard.motion import TwistProfile
 from onboard.order_executor import OrderExecutor, within_deviation
 from onboard.pid import PidGains, WheelPidBank
+from onboard.protective_field import FieldLatch, FieldState, ProtectiveField
 from onboard.route_follower import FollowerParams, RouteFollower, Waypoint
 from onboard.sensor_frames import SensorFrames
+from onboard.static_map import StaticMap
 from onboard.supervisor import Health, Mode, Supervisor
 from onboard.timing import GroupTimer
 
@@ -61,6 +63,7 @@ DRIVING_SPEED_M_S = 0.02  # above this the state reports driving
 # A moving vehicle's scans change; identical scans this many times in a row mean a stuck scanner. (At
 # standstill the range noise changes them too, but a noise-free simulated scanner would not.)
 FROZEN_SCANS_LIMIT = 5
+WARNING_SPEED_TOLERANCE_M_S = 0.02
 SCAN_CHANGES_ABOVE_M_S = 0.05
 # Wheel velocity loop, torque in Nm per rad/s of error. The plant's wheel sees ~0.22 kg m^2 (its own
 # inertia plus a quarter of the chassis through the rollers), so kp = 6 closes the loop near 27 rad/s,
@@ -87,6 +90,8 @@ class OnboardConfig:
     has_lift: bool = True
     # The site's floor codes (from its layout file, as commissioned): reads are checked against them.
     floor_markers: tuple[FloorMarker, ...] = ()
+    # The site's fixed structure (commissioning data): lets the warning field tell a person from a shelf.
+    layout: Layout | None = None
 
 
 @dataclass
@@ -119,6 +124,12 @@ class OnboardComputer:
         self.executor = OrderExecutor(config.map_id, config.start_node_id, load_device=self.lift)
         self.supervisor = Supervisor()
         camera = spec.marker_reader
+        static_map = None if config.layout is None else StaticMap.from_layout(config.layout)
+        self.field = ProtectiveField(spec.safety, spec.chassis, spec.scanner, spec.limits.max_speed_m_s, static_map)
+        self._braking_to_cap = False
+        self.field_latch = FieldLatch(round(spec.safety.restart_delay_s * 1e6))
+        # The yaw deceleration that loads the wheels as much as the translational stop does.
+        self._stop_yaw_decel_rad_s2 = spec.safety.stop_decel_m_s2 / spec.wheels.k_m
         self.markers = MarkerCheck(config.floor_markers, (camera.mount_x_m, camera.mount_y_m))
         self._marker_errors: list[Error] = []
         self.link = FleetLink(transport, clock, config.manufacturer, config.serial_number)
@@ -240,9 +251,13 @@ class OnboardComputer:
             self._distance_since_node_m = 0.0
 
     def motion(self, now_us: int) -> None:
-        """ruckig jerk-limited twist -> saturated inverse kinematics -> wheel speed setpoints."""
+        """Safety fields -> ruckig jerk-limited twist (or a protective stop) -> saturated inverse
+        kinematics -> wheel speed setpoints."""
         if self.supervisor.may_drive:
-            twist = self.profile.step()
+            if self._protective_stop(now_us):
+                twist = self.profile.brake(self.spec.safety.stop_decel_m_s2, self._stop_yaw_decel_rad_s2)
+            else:
+                twist = self.profile.step()
         else:
             self.profile.stop_immediately()
             twist = (0.0, 0.0, 0.0)
@@ -251,6 +266,22 @@ class OnboardComputer:
         self._wheel_accel_setpoints = self.kinematics.inverse(*self.profile.accel)
         dt_s = rates.RATES["motion"].period_us / 1e6
         self._distance_since_node_m += math.hypot(vx, vy) * dt_s
+
+    def _protective_stop(self, now_us: int) -> bool:
+        """Apply the scanner's fields to the motion below anything the navigation asks: the warning
+        field caps the speed, the protective field stops the vehicle until it has stayed clear."""
+        scan = self.sensors.scanner.latest_scan
+        if scan is None or not scan.usable:
+            return self.field_latch.stopping  # the supervisor faults a scanner that cannot vouch for its field
+        pose = (self.ekf.x_m, self.ekf.y_m, self.ekf.yaw_rad)
+        verdict = self.field.evaluate(scan.ranges_m, self.profile.current, self.profile.target, pose)
+        self.field_latch.update(verdict, now_us)
+        cap = verdict.speed_limit_m_s if verdict.state is FieldState.WARNING else math.inf
+        self.profile.set_speed_cap(cap)
+        # Down to the warning speed at the stop deceleration: the comfort ramp would take a metre.
+        vx, vy, _ = self.profile.current
+        self._braking_to_cap = math.hypot(vx, vy) > cap + WARNING_SPEED_TOLERANCE_M_S
+        return self.field_latch.stopping or self._braking_to_cap
 
     def fleet_link(self, now_us: int) -> None:
         """VDA 5050 in (orders, instant actions) and out (state on events and at least every second)."""
@@ -367,7 +398,7 @@ class OnboardComputer:
             action_states=[*ex.action_states.values(), *self._instant_states.values()],
             battery_state=battery, operating_mode=mode,
             errors=self.errors() if errors is None else errors,
-            safety_state=SafetyState(self.supervisor.e_stop_field(), False),
+            safety_state=SafetyState(self.supervisor.e_stop_field(), self.field_latch.stopping),
             agv_position=self._position(), velocity=self._velocity(), loads=self._loads(), paused=False,
             distance_since_last_node=round(self._distance_since_node_m, 3),
         )

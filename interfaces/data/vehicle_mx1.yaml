@@ -61,3 +61,12 @@ vehicle:
       rate_hz: 50.0
       offset_noise_m: 0.002
       angle_noise_rad: 0.005
+  safety:                      # the scanner's fields (onboard/protective_field.py)
+    reaction_time_s: 0.2       # scanner period + decision + torque response
+    stop_decel_m_s2: 1.5
+    protective_margin_m: 0.15
+    warning_speed_m_s: 0.3
+    warning_time_s: 1.5
+    warning_lateral_m: 1.5     # people approach from the side: the warning field reaches past the lane
+    restart_delay_s: 1.0
+    estop_distance_m: 0.5      # at full speed, from the press to standstill

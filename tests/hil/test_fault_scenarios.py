@@ -85,16 +85,20 @@ def _slip(run: Run) -> bool:
 
 
 def _estop_and_resume(run: Run) -> bool:
-    modes = [e.detail for e in run.events if e.source == "onboard" and e.agv == "agv1" and e.event == "mode"]
-    return modes[-2:] == ["ESTOP", "AUTO"] and any(e.source == "bench" and "resume" in e.detail for e in run.events)
+    """ESTOP at the press, and AUTO again only after the operator's resume (not at the release)."""
+    modes = [(e.t_s, e.detail) for e in run.events if e.source == "onboard" and e.agv == "agv1" and e.event == "mode"]
+    resumed = [e.t_s for e in run.events if e.source == "bench" and "resume" in e.detail]
+    after_estop = [m for m in modes if m[0] > next((t for t, d in modes if d == "ESTOP"), float("inf"))]
+    return bool(resumed) and bool(after_estop) and after_estop[0][1] == "AUTO" and after_estop[0][0] >= resumed[0]
 
 
 def _crossing(run: Run) -> bool:
-    """Someone really crossed in front of agv1: the crowd's track passes within 1.5 m of the AGV's path
-    ahead of it (or there is a contact, which the log then shows)."""
-    return any(e.source == "fault" and "steps into the path" in e.detail for e in run.events) and (
-        run.summary["pedestrian_closest_approach_m"]["agv1"] < 1.5
-        or any(e.source == "plant" and "pedestrian" in e.detail for e in run.events))
+    """Someone really crossed in front of agv1 (the crowd's track passes within 1.5 m of it), its
+    scanner's fields reacted, and nobody was touched."""
+    return (any(e.source == "fault" and "steps into the path" in e.detail for e in run.events)
+            and run.summary["pedestrian_closest_approach_m"]["agv1"] < 1.5
+            and _onboard(run, "field", "")
+            and not any(e.source == "plant" and "pedestrian" in e.detail for e in run.events))
 
 
 EXPECTED: dict[str, tuple[float, Check]] = {  # fault -> (when to stop, seconds after its start; what must show)

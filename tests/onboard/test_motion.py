@@ -164,3 +164,34 @@ def test_jerk_limited_time() -> None:
 def test_bad_dt() -> None:
     with pytest.raises(ValueError):
         TwistProfile(LIMITS, 0.0)
+
+
+def test_a_speed_cap_scales_the_translation_and_keeps_its_direction() -> None:
+    profile = TwistProfile(LIMITS, DT_S)
+    profile.set_target(0.8, 0.6, 0.5)
+    profile.set_speed_cap(0.3)
+    assert profile.target == pytest.approx((0.24, 0.18, 0.5))
+    twists, accels = run(profile, 400)
+    assert np.hypot(twists[-1, 0], twists[-1, 1]) == pytest.approx(0.3, abs=1e-6)
+    assert_within_limits(twists, accels)
+    profile.set_speed_cap(float("inf"))  # lifted: the request as it was
+    assert profile.target == pytest.approx((0.8, 0.6, 0.5))
+
+
+def test_brake_slows_at_the_given_deceleration_along_the_direction_of_travel() -> None:
+    profile = TwistProfile(LIMITS, DT_S)
+    profile.set_target(0.6, 0.8, 0.4)
+    run(profile, 600)
+    assert profile.current == pytest.approx((0.6, 0.8, 0.4), abs=1e-6)
+    steps = 0
+    while any(profile.current):
+        vx, vy, _ = profile.brake(2.0, 1.0)
+        steps += 1
+        assert vy == pytest.approx(vx * 0.8 / 0.6, abs=1e-9)  # same direction all the way down
+    assert steps == pytest.approx(1.0 / (2.0 * DT_S), abs=1)  # 1 m/s at 2 m/s^2: 0.5 s
+    assert profile.accel == (0.0, 0.0, 0.0)
+    twists, accels = run(profile, 300)  # ruckig takes over from rest toward the target again
+    assert np.all(np.abs(accels[:, :2]) <= LIMITS.max_accel_m_s2 + TOL)
+    jerk = np.diff(np.vstack([np.zeros(3), accels]), axis=0) / DT_S
+    assert np.all(np.abs(jerk[:, :2]) <= LIMITS.max_jerk_m_s3 * (1 + 1e-6))
+    assert twists[0] == pytest.approx((0.0, 0.0, 0.0), abs=1e-3)  # from rest: no leftover deceleration

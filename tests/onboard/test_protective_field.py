@@ -1,0 +1,101 @@
+"""The scanner's protective and warning fields, on synthetic scans with known geometry."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from interfaces.vehicle import DEFAULT_VEHICLE_FILE, load_vehicle
+from onboard.protective_field import FieldLatch, FieldState, FieldVerdict, ProtectiveField
+
+SPEC = load_vehicle(DEFAULT_VEHICLE_FILE)
+ANGLES = SPEC.scanner.beam_angles_rad()
+STILL = (0.0, 0.0, 0.0)
+
+
+def field() -> ProtectiveField:
+    return ProtectiveField(SPEC.safety, SPEC.chassis, SPEC.scanner, SPEC.limits.max_speed_m_s)
+
+
+def scan_of(*points: tuple[float, float]) -> list[float | None]:
+    """A scan that sees each body-frame point on the beam nearest its bearing (scanner at the centre)."""
+    ranges: list[float | None] = [None] * len(ANGLES)
+    for x, y in points:
+        bearing = math.atan2(y, x)
+        beam = min(range(len(ANGLES)), key=lambda i: abs(math.remainder(ANGLES[i] - bearing, math.tau)))
+        r = math.hypot(x, y)
+        current = ranges[beam]
+        ranges[beam] = r if current is None else min(current, r)
+    return ranges
+
+
+def test_stopping_distance_is_reaction_plus_braking() -> None:
+    f = field()
+    s = SPEC.safety
+    assert f.stopping_distance_m(1.0) == pytest.approx(1.0 * s.reaction_time_s + 1.0 / (2 * s.stop_decel_m_s2))
+    assert f.warning_distance_m == pytest.approx(f.protective_distance_m(1.0) + 1.0 * s.warning_time_s)
+
+
+@pytest.mark.parametrize(
+    ("ahead_m", "state"),
+    [(0.5, FieldState.PROTECTIVE), (1.5, FieldState.WARNING), (3.0, FieldState.CLEAR)],
+)
+def test_a_return_ahead_at_full_speed_stops_slows_or_passes(ahead_m: float, state: FieldState) -> None:
+    f = field()
+    # a person straight ahead, ahead_m beyond the front of the 0.8 m long chassis
+    verdict = f.evaluate(scan_of((0.4 + ahead_m, 0.0)), (1.0, 0.0, 0.0), (1.0, 0.0, 0.0))
+    assert verdict.state is state
+    if state is not FieldState.CLEAR:  # no beam points straight ahead: the nearest one is 7.6 degrees off
+        assert verdict.nearest_ahead_m == pytest.approx(ahead_m, abs=0.03)
+    assert verdict.speed_limit_m_s == {FieldState.PROTECTIVE: 0.0, FieldState.WARNING: SPEC.safety.warning_speed_m_s,
+                                       FieldState.CLEAR: math.inf}[state]
+
+
+def test_the_lane_follows_the_direction_of_travel_not_the_heading() -> None:
+    f = field()
+    ahead = scan_of((1.0, 0.0))  # 0.6 m in front of the nose
+    sideways = (0.0, 1.0, 0.0)  # a Mecanum vehicle driving to its left
+    assert f.evaluate(ahead, sideways, sideways).state is FieldState.CLEAR
+    left = scan_of((0.0, 0.3 + 0.5))  # 0.5 m off its left side
+    assert f.evaluate(left, sideways, sideways).state is FieldState.PROTECTIVE
+    assert f.evaluate(left, (1.0, 0.0, 0.0), (1.0, 0.0, 0.0)).state is FieldState.CLEAR
+
+
+def test_a_return_beside_the_lane_does_not_stop_the_vehicle() -> None:
+    f = field()
+    beside = scan_of((1.0, 0.3 + SPEC.safety.protective_margin_m + 0.2))
+    assert f.evaluate(beside, (1.0, 0.0, 0.0), (1.0, 0.0, 0.0)).state is FieldState.CLEAR
+
+
+def test_standing_the_vehicle_neither_starts_nor_turns_into_someone() -> None:
+    f = field()
+    touching = scan_of((0.5, 0.0))  # 0.1 m from the nose: inside footprint + margin
+    assert f.evaluate(touching, STILL, STILL).state is FieldState.PROTECTIVE
+    at_corner = scan_of((0.0, 0.55))  # outside the box and its margin, inside the circle the corners sweep
+    assert f.evaluate(at_corner, STILL, STILL).state is FieldState.CLEAR
+    assert f.evaluate(at_corner, STILL, (0.0, 0.0, 0.5)).state is FieldState.PROTECTIVE
+    close_ahead = scan_of((0.4 + 0.2, 0.0))  # 0.2 m ahead: a start at the warning speed needs 0.24 m
+    assert f.evaluate(close_ahead, STILL, (1.0, 0.0, 0.0)).state is FieldState.PROTECTIVE
+    assert f.evaluate(close_ahead, STILL, (-1.0, 0.0, 0.0)).state is FieldState.CLEAR  # backing away is fine
+
+
+def test_a_scan_of_the_wrong_size_is_refused() -> None:
+    with pytest.raises(ValueError, match="beams"):
+        field().evaluate([1.0] * 3, STILL, STILL)
+
+
+def test_the_latch_holds_the_stop_until_the_field_stayed_clear() -> None:
+    latch = FieldLatch(restart_delay_us=1_000_000)
+    stop = FieldVerdict(FieldState.PROTECTIVE, 0.0, 0.3)
+    clear = FieldVerdict(FieldState.CLEAR, math.inf, None)
+    latch.update(stop, 0)
+    assert latch.stopping and latch.protective_stops == 1
+    latch.update(clear, 100_000)
+    latch.update(clear, 1_099_999)
+    assert latch.stopping
+    latch.update(stop, 1_099_999)  # back in the field: the clear time starts again
+    latch.update(clear, 1_200_000)
+    latch.update(clear, 2_200_000)
+    assert not latch.stopping and latch.protective_stops == 1
+    assert latch.nearest_ahead_m == 0.3
