@@ -5,14 +5,16 @@ footprint sweeps in the direction of travel (Mecanum: any direction, so the lane
 commanded velocity, not the heading), as wide as the footprint seen from that direction plus a
 margin on each side:
 
-- protective field: from the footprint's leading edge out to the stopping distance at the present
-  speed, v * reaction_time + v^2 / (2 * stop_decel), plus the margin. A return in it stops the vehicle
+- protective field: the footprint grown by the margin, swept along the direction of travel by the
+  stopping distance at the present speed, v * reaction_time + v^2 / (2 * stop_decel) (computed exactly
+  for the box: a wall beside a diagonal move is not ahead of it). A return in it stops the vehicle
   at stop_decel (a protective stop), and it stays stopped until the field has been clear for
   restart_delay_s (ISO 3691-4 allows an automatic restart for a protective field);
 - warning field: beyond it, out to the stopping distance at full speed plus warning_time_s at full
-  speed, and warning_lateral_m wider than the lane on each side (people step in from the side). A
-  return in the lane part, or an unexpected one (not explained by the site's static map) in the wide
-  part, limits the speed to warning_speed_m_s; the vehicle brakes down to it at the stop deceleration.
+  speed, and warning_lateral_m wider than the lane on each side (people step in from the side). An
+  unexpected return in it (one the site's static map does not explain; without a map, any return in
+  the lane) limits the speed to warning_speed_m_s; the vehicle brakes down to it at the stop
+  deceleration.
 
 Standing, the field is the footprint plus the margin, the circle its corners sweep when it is to turn,
 and the lane toward where it is to go, sized for a start at the warning speed: the vehicle does not
@@ -46,7 +48,7 @@ class FieldState(StrEnum):
 class FieldVerdict:
     state: FieldState
     speed_limit_m_s: float  # math.inf when clear, 0 in a protective stop
-    nearest_ahead_m: float | None  # nearest return in the lane, from the footprint's leading edge
+    nearest_ahead_m: float | None  # how far the margin-grown footprint could travel before touching a return
 
 
 class ProtectiveField:
@@ -112,24 +114,47 @@ class ProtectiveField:
 
     def _lane(self, px: np.ndarray, py: np.ndarray, ux: float, uy: float, speed_m_s: float,
               unexpected: np.ndarray | None = None) -> FieldVerdict:
-        hx, hy, margin = self.half_length_m, self.half_width_m, self.safety.protective_margin_m
-        along = px * ux + py * uy
-        lateral = np.abs(-px * uy + py * ux)
-        half_along = hx * abs(ux) + hy * abs(uy)  # the box's extent in the direction of travel
-        half_across = hx * abs(uy) + hy * abs(ux)
-        ahead = along - half_along
-        in_lane = (lateral <= half_across + margin) & (along > 0.0)
-        nearest = float(np.min(ahead[in_lane])) if np.any(in_lane) else None
-        if nearest is not None and nearest <= self.protective_distance_m(speed_m_s):
+        margin = self.safety.protective_margin_m
+        # How far the footprint grown by the margin can travel along u before it touches each return:
+        # exact for a box (slab test), so a wall beside a diagonal move is not taken for one ahead.
+        travel = _box_travel_m(px, py, ux, uy, self.half_length_m + margin, self.half_width_m + margin)
+        nearest = float(np.min(travel)) if travel.size else math.inf
+        if nearest <= self.stopping_distance_m(speed_m_s):
             return FieldVerdict(FieldState.PROTECTIVE, 0.0, nearest)
-        warn = in_lane
-        if unexpected is not None:
-            wide = half_across + margin + self.safety.warning_lateral_m
-            warn = warn | (unexpected & (lateral <= wide) & (ahead > 0.0))
-        warned = ahead[warn & (ahead <= self.warning_distance_m)]
+        reach = self.warning_distance_m - margin
+        # With a map, structure it explains (a wall at the lane's end, a shelf at a corner) does not
+        # slow the vehicle: the route already stops short of it, and the protective field still guards.
+        warned = travel[(travel <= reach) & (True if unexpected is None else unexpected)]
+        if unexpected is not None and px.size:
+            # The wide part, in the frame of travel: ahead of the footprint and up to warning_lateral_m
+            # beside its lane.
+            along = px * ux + py * uy
+            lateral = np.abs(-px * uy + py * ux)
+            hx, hy = self.half_length_m, self.half_width_m
+            ahead = along - (hx * abs(ux) + hy * abs(uy))
+            wide = hx * abs(uy) + hy * abs(ux) + margin + self.safety.warning_lateral_m
+            beside = unexpected & (ahead > 0.0) & (ahead <= reach) & (lateral <= wide)
+            warned = np.concatenate([warned, ahead[beside]])
         if warned.size:
             return FieldVerdict(FieldState.WARNING, self.safety.warning_speed_m_s, float(np.min(warned)))
-        return FieldVerdict(FieldState.CLEAR, math.inf, nearest)
+        return FieldVerdict(FieldState.CLEAR, math.inf, nearest if math.isfinite(nearest) else None)
+
+
+def _box_travel_m(px: np.ndarray, py: np.ndarray, ux: float, uy: float, half_x_m: float,
+                  half_y_m: float) -> np.ndarray:
+    """For each point, the distance a box centred at the origin (half extents half_x_m, half_y_m) moves
+    along the unit direction (ux, uy) before the point lies in it: 0 if it already does, inf if never."""
+    enter = np.zeros(px.shape)
+    leave = np.full(px.shape, np.inf)
+    for p, u, half in ((px, ux, half_x_m), (py, uy, half_y_m)):
+        if abs(u) < 1e-12:
+            outside = np.abs(p) > half
+            leave = np.where(outside, -np.inf, leave)  # never enters along this axis
+            continue
+        a, b = (p - half) / u, (p + half) / u
+        enter = np.maximum(enter, np.minimum(a, b))
+        leave = np.minimum(leave, np.maximum(a, b))
+    return np.where(leave >= enter, enter, np.inf)
 
 
 class FieldLatch:

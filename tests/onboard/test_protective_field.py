@@ -8,6 +8,7 @@ import pytest
 
 from interfaces.vehicle import DEFAULT_VEHICLE_FILE, load_vehicle
 from onboard.protective_field import FieldLatch, FieldState, FieldVerdict, ProtectiveField
+from onboard.static_map import StaticMap
 
 SPEC = load_vehicle(DEFAULT_VEHICLE_FILE)
 ANGLES = SPEC.scanner.beam_angles_rad()
@@ -47,7 +48,7 @@ def test_a_return_ahead_at_full_speed_stops_slows_or_passes(ahead_m: float, stat
     verdict = f.evaluate(scan_of((0.4 + ahead_m, 0.0)), (1.0, 0.0, 0.0), (1.0, 0.0, 0.0))
     assert verdict.state is state
     if state is not FieldState.CLEAR:  # no beam points straight ahead: the nearest one is 7.6 degrees off
-        assert verdict.nearest_ahead_m == pytest.approx(ahead_m, abs=0.03)
+        assert verdict.nearest_ahead_m == pytest.approx(ahead_m - SPEC.safety.protective_margin_m, abs=0.03)
     assert verdict.speed_limit_m_s == {FieldState.PROTECTIVE: 0.0, FieldState.WARNING: SPEC.safety.warning_speed_m_s,
                                        FieldState.CLEAR: math.inf}[state]
 
@@ -99,3 +100,29 @@ def test_the_latch_holds_the_stop_until_the_field_stayed_clear() -> None:
     latch.update(clear, 2_200_000)
     assert not latch.stopping and latch.protective_stops == 1
     assert latch.nearest_ahead_m == 0.3
+
+
+def test_the_wide_warning_field_slows_for_someone_beside_the_lane_but_not_for_a_mapped_shelf() -> None:
+    # Driving east along y = 5 at full speed; 1.2 m ahead and 1.0 m to the left is a shelf face or a person.
+    pose = (5.0, 5.0, 0.0)
+    side = scan_of((0.4 + 1.2, 1.0))
+    shelf = StaticMap([(6.6, 6.4, 1.5, 0.4, 0.0)], (20.0, 20.0))  # its south face at y = 6.0
+    nothing = StaticMap([], (20.0, 20.0))
+    fast = (1.0, 0.0, 0.0)
+    mapped = ProtectiveField(SPEC.safety, SPEC.chassis, SPEC.scanner, 1.0, shelf)
+    open_floor = ProtectiveField(SPEC.safety, SPEC.chassis, SPEC.scanner, 1.0, nothing)
+    assert mapped.evaluate(side, fast, fast, pose).state is FieldState.CLEAR
+    assert open_floor.evaluate(side, fast, fast, pose).state is FieldState.WARNING
+    assert open_floor.evaluate(side, fast, fast).state is FieldState.CLEAR  # without a pose: the lane only
+    assert field().evaluate(side, fast, fast, pose).state is FieldState.CLEAR  # without a map: the lane only
+
+
+def test_a_wall_beside_a_diagonal_start_is_not_in_the_way() -> None:
+    # Standing at a lane end with a wall 0.35 m in front of the nose, about to move north-east
+    # (a corner blend): the swept box clears the wall by far more than a start needs.
+    wall = scan_of(*[(0.77, y) for y in (-0.3, -0.1, 0.1, 0.33, 0.6)])
+    verdict = field().evaluate(wall, STILL, (0.15, 0.27, 0.0))
+    assert verdict.state is not FieldState.PROTECTIVE
+    # straight at it: 0.2 m of travel left, enough for a start at 0.3 m/s (0.09 m), not for 1 m/s
+    assert field().evaluate(wall, STILL, (0.3, 0.0, 0.0)).state is FieldState.WARNING
+    assert field().evaluate(wall, (1.0, 0.0, 0.0), (1.0, 0.0, 0.0)).state is FieldState.PROTECTIVE
