@@ -144,6 +144,8 @@ _COMMON_KEYS = {"at_s", "agv", "fault", "duration_s"}
 # Faults that end by restoring one part: two of a group on one target may not overlap in time, or
 # the first to end would end the other too.
 _RESTORE_GROUP = {"scanner_blinded": "scanner", "scanner_stuck": "scanner"}
+# Each of these undoes only itself: patches are zones of their own, bias steps add up and subtract.
+_INDEPENDENT = frozenset({"slippery_patch", "imu_bias_step"})
 
 
 def parse_faults(f: Fields, agv_serials: tuple[str, ...], time_limit_s: float,
@@ -189,6 +191,8 @@ def _overlap(a: FaultSpec, b: FaultSpec) -> bool:
         return False
     if a.fault in ("node_silence", "encoder_dropout") and a.params != b.params:
         return False  # different nodes or drives
+    if a.fault in _INDEPENDENT:
+        return False
     a_end = math.inf if a.duration_s is None else a.at_s + a.duration_s
     b_end = math.inf if b.duration_s is None else b.at_s + b.duration_s
     return a.at_s < b_end and b.at_s < a_end

@@ -56,11 +56,13 @@ class AgvRig:
     truth: list[tuple[float, float, float, float]] = field(default_factory=list)  # t, x, y, yaw
     estimate: list[tuple[float, float, float, float]] = field(default_factory=list)
     closest_pedestrian_m: float = math.inf  # centre to centre, sampled at 10 Hz
+    shadow: dict[str, list[tuple[float, float, float, float]]] = field(default_factory=dict)  # name -> t, pose
 
 
 class SilBench:
     def __init__(self, scenario: Scenario, *, seed: int | None = None, db_path: Path | None = None,
-                 zenoh_listen: tuple[str, ...] = ()) -> None:
+                 zenoh_listen: tuple[str, ...] = (), compare_estimators: bool = False) -> None:
+        self.compare_estimators = compare_estimators
         self.scenario = scenario
         self.seed = scenario.seed if seed is None else seed
         self.clock = SimClock()
@@ -121,7 +123,7 @@ class SilBench:
         config = OnboardConfig(
             manufacturer=sc.vehicle.manufacturer, serial_number=serial, map_id=sc.layout.map_id,
             start_x_m=node.x_m, start_y_m=node.y_m, start_yaw_rad=node.theta_rad, start_node_id=start_node,
-            floor_markers=sc.layout.markers, layout=sc.layout,
+            floor_markers=sc.layout.markers, layout=sc.layout, compare_estimators=self.compare_estimators,
         )
         # The onboard computer's controller sends in FIFO order, as Linux SocketCAN does: its RPDOs go out
         # before the SYNC that latches them, whatever their identifiers.
@@ -227,6 +229,9 @@ class SilBench:
             rig.truth.append((t, body.x_m, body.y_m, body.yaw_rad))
             ekf = rig.computer.ekf
             rig.estimate.append((t, ekf.x_m, ekf.y_m, ekf.yaw_rad))
+            if rig.computer.comparison is not None:
+                for name, pose in rig.computer.comparison.poses().items():
+                    rig.shadow.setdefault(name, []).append((t, *pose))
 
     def tasks_done(self) -> int:
         return sum(1 for t in self.fleet.tasks() if t.state is TaskState.DONE)
@@ -290,7 +295,13 @@ class SilBench:
                 "payload_kg": round(rig.firmware.body.payload_kg, 3),  # on the lift at the end of the run
                 "deadline_overruns": sum(t.overruns for t in c.timers.values()),
                 "can_bus": rig.channel.bus_report(),
+                "marker_fixes": {"fused": c.ekf.fused_marker, "gated_out": c.ekf.rejected_marker,
+                                 "refused_by_map_check": c.markers.unknown + c.markers.implausible},
             }
+            if rig.shadow:
+                per_agv[rig.serial]["estimators"] = {
+                    "ekf_odometry_gyro_markers": _errors(rig.truth, rig.estimate),
+                    **{name: _errors(rig.truth, track) for name, track in rig.shadow.items()}}
         collisions = [
             {"time_s": round(ev.time_s, 3), "agv": ev.agv, "other": ev.other,
              "relative_speed_m_s": round(ev.relative_speed_m_s, 3)}
@@ -376,6 +387,14 @@ def _runner(computer: OnboardComputer, group: str) -> Callable[[int], None]:
     def run(now_us: int) -> None:
         computer.run(group, now_us)
     return run
+
+
+def _errors(truth: list[tuple[float, float, float, float]],
+            track: list[tuple[float, float, float, float]]) -> dict[str, float]:
+    e = [math.hypot(a[1] - b[1], a[2] - b[2]) for a, b in zip(truth, track, strict=True)]
+    ye = [abs(math.remainder(a[3] - b[3], math.tau)) for a, b in zip(truth, track, strict=True)]
+    return {"position_rmse_m": _rms(e), "position_max_error_m": round(max(e, default=0.0), 4),
+            "yaw_rmse_deg": round(math.degrees(_rms(ye)), 4)}
 
 
 def _rms(values: list[float]) -> float:

@@ -17,6 +17,7 @@ from scipy.stats import chi2
 from onboard.kinematics import wrap_angle_rad
 
 STATE_DIM = 7
+MARKER_RECOVERY_AFTER = 3  # consecutive gated-out floor-code fixes that mean the estimate drifted
 X, Y, YAW, VX, VY, YAW_RATE, GYRO_BIAS = range(STATE_DIM)
 
 # Both measurement models are linear in the state: H is constant.
@@ -24,6 +25,8 @@ _H_ODOMETRY = np.zeros((3, STATE_DIM))
 _H_ODOMETRY[0, VX] = _H_ODOMETRY[1, VY] = _H_ODOMETRY[2, YAW_RATE] = 1.0
 _H_GYRO = np.zeros((1, STATE_DIM))
 _H_GYRO[0, YAW_RATE] = _H_GYRO[0, GYRO_BIAS] = 1.0
+_H_POSE = np.zeros((3, STATE_DIM))  # an absolute fix from a floor code: x, y, yaw
+_H_POSE[0, X] = _H_POSE[1, Y] = _H_POSE[2, YAW] = 1.0
 
 
 @dataclass(frozen=True)
@@ -41,6 +44,10 @@ class EkfParams:
     odometry_velocity_std_m_s: float = 0.02
     odometry_yaw_rate_std_rad_s: float = 0.05
     gyro_std_rad_s: float = 0.005
+    # A floor-code fix: the reader's noise (2 mm, 5 mrad) and its timing (a read up to 10 ms old, 1 cm
+    # at 1 m/s) together.
+    marker_position_std_m: float = 0.01
+    marker_yaw_std_rad: float = 0.01
     gate_sigma: float = 5.0  # innovation gate, in standard deviations of a 1-D measurement
     initial_yaw_rate_std_rad_s: float = 0.05
 
@@ -100,6 +107,12 @@ class PlanarEkf:
         self.params = params
         self.rejected_odometry = 0
         self.rejected_gyro = 0
+        self.rejected_marker = 0
+        self.fused_marker = 0
+        self.marker_recoveries = 0
+        self._marker_rejections_in_a_row = 0
+        self._pose_threshold = gate_threshold(params.gate_sigma, 3)
+        self._r_pose = np.diag([params.marker_position_std_m**2] * 2 + [params.marker_yaw_std_rad**2])
         self._odometry_threshold = gate_threshold(params.gate_sigma, 3)
         self._gyro_threshold = gate_threshold(params.gate_sigma, 1)
         self._r_odometry = np.diag(
@@ -177,8 +190,33 @@ class PlanarEkf:
             self.rejected_gyro += 1
         return accepted
 
+    def update_marker_fix(self, x_m: float, y_m: float, yaw_rad: float) -> bool:
+        """Fuse an absolute pose from a floor code. False (and counted) if the gate rejected it."""
+        # The yaw measurement is brought within half a turn of the estimate, so the innovation is the
+        # shortest angle between them.
+        yaw = float(self._kf.x[YAW, 0]) + math.remainder(yaw_rad - float(self._kf.x[YAW, 0]), math.tau)
+        z = np.array([[x_m], [y_m], [yaw]])
+        accepted = self._fuse(z, _H_POSE, self._r_pose, self._pose_threshold)
+        if accepted:
+            self.fused_marker += 1
+            self._marker_rejections_in_a_row = 0
+            return True
+        self.rejected_marker += 1
+        self._marker_rejections_in_a_row += 1
+        if self._marker_rejections_in_a_row < MARKER_RECOVERY_AFTER:
+            return False
+        # Codes that passed the map check keep disagreeing with an estimate that is sure of itself:
+        # the estimate has drifted (wheels slipped unnoticed), not the floor. Widen the pose
+        # uncertainty to the disagreement and take the fix, rather than gate out every code for good.
+        innovation = z - _H_POSE @ self._kf.x
+        for i, state in enumerate((X, Y, YAW)):
+            self._kf.P[state, state] += float(innovation[i, 0]) ** 2
+        self.marker_recoveries += 1
+        self._marker_rejections_in_a_row = 0
+        return self._fuse(z, _H_POSE, self._r_pose, self._pose_threshold)
+
     def _fuse(self, z: np.ndarray, H: np.ndarray, R: np.ndarray, threshold: float) -> bool:
-        # No measured quantity is an angle, so the innovation needs no wrapping; the yaw state does.
+        # Angles come in unwrapped near the estimate (update_marker_fix): the innovation is plain.
         innovation = z - H @ self._kf.x
         S = H @ self._kf.P @ H.T + R
         if (innovation.T @ np.linalg.solve(S, innovation)).item() > threshold:

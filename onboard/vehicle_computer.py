@@ -43,6 +43,7 @@ from interfaces.vehicle import VehicleSpec
 from onboard.can_interface import CanInterface
 from onboard.canopen_master import CanopenMaster, MasterConfig
 from onboard.ekf import EkfParams, PlanarEkf
+from onboard.estimator_comparison import EstimatorComparison
 from onboard.factsheet import build_factsheet
 from onboard.fleet_link import FleetLink
 from onboard.kinematics import MecanumKinematics
@@ -90,6 +91,8 @@ class OnboardConfig:
     has_lift: bool = True
     # The site's floor codes (from its layout file, as commissioned): reads are checked against them.
     floor_markers: tuple[FloorMarker, ...] = ()
+    # Run shadow estimators (odometry only, EKF without floor codes) for a benchmark to compare.
+    compare_estimators: bool = False
     # The site's fixed structure (commissioning data): lets the warning field tell a person from a shelf.
     layout: Layout | None = None
 
@@ -130,6 +133,8 @@ class OnboardComputer:
         self.field_latch = FieldLatch(round(spec.safety.restart_delay_s * 1e6))
         # The yaw deceleration that loads the wheels as much as the translational stop does.
         self._stop_yaw_decel_rad_s2 = spec.safety.stop_decel_m_s2 / spec.wheels.k_m
+        self.comparison = (EstimatorComparison(config.ekf, config.start_x_m, config.start_y_m, config.start_yaw_rad)
+                           if config.compare_estimators else None)
         self.markers = MarkerCheck(config.floor_markers, (camera.mount_x_m, camera.mount_y_m))
         self._marker_errors: list[Error] = []
         self.link = FleetLink(transport, clock, config.manufacturer, config.serial_number)
@@ -182,18 +187,28 @@ class OnboardComputer:
         self.master.send_cycle(torques)
 
     def estimation(self, now_us: int) -> None:
-        """EKF: predict, then fuse the newest wheel odometry and gyro sample."""
-        self.ekf.predict(rates.RATES["estimation"].period_us / 1e6)
-        if self._odometry is not None:
-            self.ekf.update_odometry(*self._odometry)
+        """EKF: predict, then fuse the newest wheel odometry, gyro sample and floor-code fix."""
+        dt_s = rates.RATES["estimation"].period_us / 1e6
+        self.ekf.predict(dt_s)
+        odometry, gyro = self._odometry, None
+        if odometry is not None:
+            self.ekf.update_odometry(*odometry)
             self._odometry = None
         imu = self.sensors.imu
         if imu.received != self._last_imu_count:
             self._last_imu_count = imu.received
-            self.ekf.update_gyro(float(imu.values["yaw_rate"]))
+            gyro = float(imu.values["yaw_rate"])
+            self.ekf.update_gyro(gyro)
+        if self.comparison is not None:
+            self.comparison.step(dt_s, odometry, gyro)
         reading = self.sensors.latest_marker
         if reading is not None:
-            self.markers.check(reading, self.ekf.x_m, self.ekf.y_m, self.ekf.yaw_rad)
+            checked = self.markers.check(reading, self.ekf.x_m, self.ekf.y_m, self.ekf.yaw_rad)
+            if checked is not None and checked.marker is not None and checked.implied_x_m is not None \
+                    and checked.implied_y_m is not None:
+                # The code's orientation on the floor minus its angle in the image is the heading.
+                self.ekf.update_marker_fix(checked.implied_x_m, checked.implied_y_m,
+                                           checked.marker.yaw_rad - reading.angle_rad)
         self._marker_errors = self.markers.errors(now_us)
 
     def navigation(self, now_us: int) -> None:

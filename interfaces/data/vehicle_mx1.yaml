@@ -57,7 +57,7 @@ vehicle:
       range_noise_m: 0.02
       mount_height_m: 0.2
     marker_reader:             # downward camera reading the floor codes at graph nodes
-      read_radius_m: 0.05
+      read_radius_m: 0.10        # a 20 cm wide downward view: codes stay in sight 10 cm off the line
       rate_hz: 50.0
       offset_noise_m: 0.002
       angle_noise_rad: 0.005

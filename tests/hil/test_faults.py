@@ -107,6 +107,8 @@ def test_a_bad_fault_entry_is_a_load_time_error(tmp_path: Path, entry: str, fiel
          "rate: 0.2, duration_s: 1}", True),
         ("{at_s: 1, agv: agv1, fault: node_silence, node: imu, duration_s: 5}",
          "{at_s: 2, agv: agv1, fault: node_silence, node: bms, duration_s: 5}", False),
+        ("{at_s: 1, fault: slippery_patch, min: [1, 1], max: [2, 2], friction_coefficient: 0.1}",
+         "{at_s: 1, fault: slippery_patch, min: [3, 3], max: [4, 4], friction_coefficient: 0.1}", False),
         ("{at_s: 1, agv: agv1, fault: drive_fault, drive: front_left}",
          "{at_s: 1, agv: agv1, fault: drive_fault, drive: front_left, kind: overcurrent}", False),
     ],

@@ -186,3 +186,38 @@ def test_bad_inputs() -> None:
         PlanarEkf(PARAMS).predict(0.0)
     with pytest.raises(ValueError):
         EkfParams(gate_sigma=0.0)
+
+
+def test_a_floor_code_fix_pulls_a_drifted_estimate_back() -> None:
+    ekf = PlanarEkf(PARAMS, 1.0, 2.0, 0.0)
+    for _ in range(500):  # 5 s standing still: the position uncertainty grows a little
+        ekf.predict(0.01)
+        ekf.update_odometry(0.0, 0.0, 0.0)
+    before = ekf.position_std_m
+    # the code says the vehicle stands 3 cm east of where the estimate has it, turned by 0.02 rad
+    assert ekf.update_marker_fix(1.03, 2.0, 0.02)
+    assert ekf.fused_marker == 1 and ekf.position_std_m < before
+    assert 1.0 < ekf.x_m <= 1.03 and 0.0 < ekf.yaw_rad <= 0.02
+
+
+def test_an_outlier_marker_fix_is_gated_out_and_counted() -> None:
+    ekf = PlanarEkf(PARAMS, 1.0, 2.0, 0.0)
+    assert not ekf.update_marker_fix(1.6, 2.0, 0.0)  # 0.6 m off against a 1 cm uncertainty
+    assert (ekf.rejected_marker, ekf.fused_marker) == (1, 0)
+    assert ekf.x_m == 1.0
+
+
+def test_a_marker_yaw_across_the_wrap_is_the_short_way_round() -> None:
+    ekf = PlanarEkf(PARAMS, 0.0, 0.0, math.pi - 0.005)
+    assert ekf.update_marker_fix(0.0, 0.0, -math.pi + 0.005)  # 0.01 rad away, not 2 pi - 0.01
+    assert abs(math.remainder(ekf.yaw_rad - math.pi, math.tau)) < 0.006
+
+
+def test_codes_that_keep_disagreeing_mean_the_estimate_drifted_and_it_recovers() -> None:
+    ekf = PlanarEkf(PARAMS, 1.0, 2.0, 0.0)  # sure of itself, but truly 0.25 m further east
+    for _ in range(2):
+        assert not ekf.update_marker_fix(1.25, 2.0, 0.0)
+    assert ekf.marker_recoveries == 0 and ekf.x_m == 1.0
+    assert ekf.update_marker_fix(1.25, 2.0, 0.0)  # the third in a row: the uncertainty widens, the fix is taken
+    assert ekf.marker_recoveries == 1 and ekf.x_m == pytest.approx(1.25, abs=0.01)
+    assert ekf.update_marker_fix(1.25, 2.0, 0.0) and ekf.marker_recoveries == 1
