@@ -17,9 +17,8 @@ from pathlib import Path
 
 from hil.scenario import SCENARIOS_DIR, load_scenario
 from hil.sil_bench import SilBench
+from tools.benchmarks_md import write_section
 
-ROOT = Path(__file__).resolve().parents[1]
-BEGIN, END = "<!-- layout-runs:begin -->", "<!-- layout-runs:end -->"
 LAYOUTS = ("a", "b", "c", "d")
 
 
@@ -53,15 +52,7 @@ def main() -> int:
     table = "\n".join(lines)
     print(table)
     if args.write:
-        path = ROOT / "BENCHMARKS.md"
-        text = path.read_text(encoding="utf-8")
-        block = f"{BEGIN}\n{table}\n{END}"
-        if BEGIN in text:
-            start, end = text.index(BEGIN), text.index(END) + len(END)
-            text = text[:start] + block + text[end:]
-        else:
-            text = text.rstrip("\n") + "\n\n## The default tasks in layouts A-D\n\n" + block + "\n"
-        path.write_text(text, encoding="utf-8")
+        print(f"updated {write_section('layout-runs', 'The default tasks in layouts A-D', table)}")
     return 0
 
 

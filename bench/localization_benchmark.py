@@ -19,9 +19,8 @@ from pathlib import Path
 
 from hil.scenario import SCENARIOS_DIR, load_scenario
 from hil.sil_bench import SilBench
+from tools.benchmarks_md import write_section
 
-ROOT = Path(__file__).resolve().parents[1]
-BEGIN, END = "<!-- localization-bench:begin -->", "<!-- localization-bench:end -->"
 NAMES = {"odometry_only": "wheel odometry only", "ekf_odometry_gyro": "EKF: odometry + gyro",
          "ekf_odometry_gyro_markers": "EKF: odometry + gyro + floor codes (the vehicle's)"}
 
@@ -60,15 +59,7 @@ def main() -> int:
     table = "\n".join(lines)
     print(table)
     if args.write:
-        path = ROOT / "BENCHMARKS.md"
-        text = path.read_text(encoding="utf-8")
-        block = f"{BEGIN}\n{table}\n{END}"
-        if BEGIN in text:
-            start, end = text.index(BEGIN), text.index(END) + len(END)
-            text = text[:start] + block + text[end:]
-        else:
-            text = text.rstrip("\n") + "\n\n## Localization\n\n" + block + "\n"
-        path.write_text(text, encoding="utf-8")
+        print(f"updated {write_section('localization-bench', 'Localization', table)}")
     return 0
 
 

@@ -23,8 +23,9 @@ import sys
 import tempfile
 from pathlib import Path
 
+from tools.benchmarks_md import write_section
+
 ROOT = Path(__file__).resolve().parents[1]
-BEGIN, END = "<!-- rtf-bench:begin -->", "<!-- rtf-bench:end -->"
 
 
 def sil_run(code_root: Path, scenario: Path, out: Path) -> dict[str, float]:
@@ -84,15 +85,7 @@ def main() -> int:
     table = "\n".join(lines)
     print(table)
     if args.write:
-        path = ROOT / "BENCHMARKS.md"
-        text = path.read_text(encoding="utf-8")
-        block = f"{BEGIN}\n{table}\n{END}"
-        if BEGIN in text:
-            start, end = text.index(BEGIN), text.index(END) + len(END)
-            text = text[:start] + block + text[end:]
-        else:
-            text = text.rstrip("\n") + "\n\n## Real-time factor before and after issue 3\n\n" + block + "\n"
-        path.write_text(text, encoding="utf-8")
+        print(f"updated {write_section('rtf-bench', 'Real-time factor before and after issue 3', table)}")
     return 0
 
 

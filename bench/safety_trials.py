@@ -26,9 +26,9 @@ from typing import Any
 from hil.faults import FaultSpec
 from hil.scenario import Scenario, TaskSpec, load_scenario
 from hil.sil_bench import SilBench
+from tools.benchmarks_md import write_section
 
 ROOT = Path(__file__).resolve().parents[1]
-BEGIN, END = "<!-- safety-trials:begin -->", "<!-- safety-trials:end -->"
 CRUISE_FROM_S, CRUISE_TO_S = 7.0, 12.0  # the vehicle cruises at full speed on the lane in this window
 AFTER_S = 6.0  # each trial runs this long after its fault
 
@@ -112,15 +112,7 @@ def main() -> int:
     table = "\n".join(lines)
     print(table)
     if args.write:
-        path = ROOT / "BENCHMARKS.md"
-        text = path.read_text(encoding="utf-8")
-        block = f"{BEGIN}\n{table}\n{END}"
-        if BEGIN in text:
-            start, end = text.index(BEGIN), text.index(END) + len(END)
-            text = text[:start] + block + text[end:]
-        else:
-            text = text.rstrip("\n") + "\n\n## Safety trials\n\n" + block + "\n"
-        path.write_text(text, encoding="utf-8")
+        print(f"updated {write_section('safety-trials', 'Safety trials', table)}")
     return 0 if ok_peds == len(peds) and ok_stops == len(stops) else 1
 
 
