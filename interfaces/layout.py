@@ -47,12 +47,11 @@ MAX_MARKER_ID = 0xFFFF  # the marker reading's CAN frame carries the id in 16 bi
 MAX_FRICTION_COEFFICIENT = 2.0
 
 
-@dataclass(frozen=True)
-class Shelf:
-    shelf_id: str
+class _Footprint:
+    """A rotated rectangle standing on the floor (shelves and stations share its geometry)."""
+
     center_xy_m: tuple[float, float]
-    size_xy_m: tuple[float, float]  # extent along the shelf's own x and y before rotation
-    height_m: float
+    size_xy_m: tuple[float, float]  # extent along its own x and y before rotation
     yaw_rad: float
 
     def contains(self, x_m: float, y_m: float, margin_m: float = 0.0) -> bool:
@@ -65,7 +64,16 @@ class Shelf:
 
 
 @dataclass(frozen=True)
-class Station:
+class Shelf(_Footprint):
+    shelf_id: str
+    center_xy_m: tuple[float, float]
+    size_xy_m: tuple[float, float]  # extent along the shelf's own x and y before rotation
+    height_m: float
+    yaw_rad: float
+
+
+@dataclass(frozen=True)
+class Station(_Footprint):
     """A fixed obstacle that is not a shelf, e.g. a conveyor station of a cross-dock."""
 
     station_id: str
@@ -73,14 +81,6 @@ class Station:
     size_xy_m: tuple[float, float]  # extent along the station's own x and y before rotation
     height_m: float
     yaw_rad: float
-
-    def contains(self, x_m: float, y_m: float, margin_m: float = 0.0) -> bool:
-        """Whether a point lies inside the footprint grown by `margin_m`."""
-        return _box_contains(self.center_xy_m, self.size_xy_m, self.yaw_rad, x_m, y_m, margin_m)
-
-    def distance_to_segment_m(self, a: tuple[float, float], b: tuple[float, float]) -> float:
-        """Shortest distance from the footprint to the segment a-b (0 where they touch or cross)."""
-        return _box_segment_distance_m(self.center_xy_m, self.size_xy_m, self.yaw_rad, a, b)
 
 
 @dataclass(frozen=True)

@@ -30,9 +30,7 @@ class StaticMap:
     @classmethod
     def from_layout(cls, layout: Layout) -> StaticMap:
         boxes = [(s.center_xy_m[0], s.center_xy_m[1], s.size_xy_m[0] / 2, s.size_xy_m[1] / 2, s.yaw_rad)
-                 for s in layout.shelves]
-        boxes += [(s.center_xy_m[0], s.center_xy_m[1], s.size_xy_m[0] / 2, s.size_xy_m[1] / 2, s.yaw_rad)
-                  for s in layout.stations]
+                 for s in (*layout.shelves, *layout.stations)]
         return cls(boxes, layout.floor_size_m)
 
     def explained(self, x_m: np.ndarray, y_m: np.ndarray) -> np.ndarray:
