@@ -65,6 +65,8 @@ DRIVING_SPEED_M_S = 0.02  # above this the state reports driving
 # standstill the range noise changes them too, but a noise-free simulated scanner would not.)
 FROZEN_SCANS_LIMIT = 5
 WARNING_SPEED_TOLERANCE_M_S = 0.02
+GRAVITY_M_S2 = 9.81
+ROLLING_FF_RAMP_RAD_S = 0.05  # the feed-forward of rolling resistance grows to full over this wheel speed
 SCAN_CHANGES_ABOVE_M_S = 0.05
 # Wheel velocity loop, torque in Nm per rad/s of error. The plant's wheel sees ~0.22 kg m^2 (its own
 # inertia plus a quarter of the chassis through the rollers), so kp = 6 closes the loop near 27 rad/s,
@@ -179,12 +181,24 @@ class OnboardComputer:
         self.supervisor.update(now_us, self._health(now_us), self.executor.active)
         dt_s = rates.RATES["wheel_loop"].period_us / 1e6
         if self.master.operational and self.supervisor.mode is not Mode.FAULT:
-            feedforward = self.config.wheel_inertia_ff_kg_m2 * self._wheel_accel_setpoints
+            feedforward = (self.config.wheel_inertia_ff_kg_m2 * self._wheel_accel_setpoints
+                           + self._rolling_feedforward_nm(now_us))
             torques = self.wheel_pid.update(self._wheel_setpoints, measured, dt_s, feedforward)
         else:
             self.wheel_pid.reset()
             torques = np.zeros(4)
         self.master.send_cycle(torques)
+
+    def _rolling_feedforward_nm(self, now_us: int) -> np.ndarray:
+        """The rolling resistance each wheel must overcome, c_rr N r in the sense of its setpoint, for the
+        nominal chassis plus what the lift's load cell weighs: the integrator need not build it at
+        every start (it lagged by 0.2 rad/s at the 99th percentile without this)."""
+        payload_kg = 0.0 if self.lift is None else (self.lift.load_kg(now_us) or 0.0)
+        w = self.spec.wheels
+        torque_nm = w.rolling_resistance_coefficient * (self.spec.chassis.mass_kg + payload_kg) * GRAVITY_M_S2 / 4.0 \
+            * w.radius_m
+        # A ramp through zero, as the resistance itself: a wheel held at rest is not pushed.
+        return torque_nm * np.clip(self._wheel_setpoints / ROLLING_FF_RAMP_RAD_S, -1.0, 1.0)
 
     def estimation(self, now_us: int) -> None:
         """EKF: predict, then fuse the newest wheel odometry, gyro sample and floor-code fix."""
