@@ -26,12 +26,13 @@ import can
 
 from hil.can_bus_model import frame_bits
 from hil.lockstep_can import LockstepCanChannel
+from hil.sim_clock import SimClock
 from interfaces import rates
 from interfaces.can import layout
+from tools.benchmarks_md import write_section
 
 ROOT = Path(__file__).resolve().parents[1]
-BEGIN, END = "<!-- can-bench:begin -->", "<!-- can-bench:end -->"
-HEADING = "## CAN bus model"
+SECTION, HEADING = "can-bench", "CAN bus model"  # its part of BENCHMARKS.md
 DRIVES = layout.DRIVE_NODE_IDS
 WHEEL_PERIOD_US = rates.RATES["wheel_loop"].period_us  # SYNC and the RPDOs
 TICK_US = rates.RATES["device_firmware"].period_us
@@ -53,21 +54,10 @@ def _timed_frames() -> list[tuple[int, int, int]]:
     return frames
 
 
-class Clock:
-    def __init__(self) -> None:
-        self.now_us_value = 0
-
-    def now_us(self) -> int:
-        return self.now_us_value
-
-    def now_s(self) -> float:
-        return self.now_us_value / 1e6
-
-
 def replay(bitrate_bit_s: int | None, sim_s: float) -> dict[str, Any]:
     """One AGV's schedule for `sim_s` simulated seconds. Timed in CPU time of this thread: on a shared
     machine other processes then only slow it through caches, not by taking its core."""
-    clock = Clock()
+    clock = SimClock()
     name = f"bench-can-{uuid.uuid4().hex[:8]}"
     channel = LockstepCanChannel.get(name, clock.now_s, time_us_source=clock.now_us, bitrate_bit_s=bitrate_bit_s)
     onboard = can.Bus(interface="agv_lockstep", channel=name, tx_order="fifo")  # as the SIL bench's (SocketCAN)
@@ -78,7 +68,7 @@ def replay(bitrate_bit_s: int | None, sim_s: float) -> dict[str, Any]:
     try:
         for tick in range(round(sim_s * 1e6) // TICK_US):
             now_us = tick * TICK_US
-            clock.now_us_value = now_us
+            clock.advance_to(now_us)
             if now_us % WHEEL_PERIOD_US == 0:
                 while onboard.recv(0.0) is not None:
                     received += 1
@@ -136,9 +126,6 @@ def markdown(result: dict[str, Any], command: str) -> str:
     v = result["variants"]
     instant = v["instant"]["us_per_frame"]
     lines = [
-        BEGIN,
-        HEADING,
-        "",
         f"Command: `{command}`  ",
         f"Machine: {platform.processor() or platform.machine()}, Python {platform.python_version()}; "
         f"one AGV's schedule ({v['instant']['frames'] / result['sim_s']:.0f} frames per simulated second), "
@@ -166,18 +153,7 @@ def markdown(result: dict[str, Any], command: str) -> str:
         lines.append(f"| {label} | {bus['load_percent']:.1f} % | {bus['peak_load_percent']:.1f} % | "
                      f"{per_id['0x080']['p99_us']:.0f} µs | {per_id['0x184']['p99_us']:.0f} µs | "
                      f"{per_id['0x204']['p99_us']:.0f} µs | {bus['max_queue_depth']} |")
-    lines.append(END)
     return "\n".join(lines)
-
-
-def write_section(text: str, path: Path) -> None:
-    current = path.read_text(encoding="utf-8") if path.exists() else "# Benchmarks\n"
-    if BEGIN in current and END in current:
-        head, _, rest = current.partition(BEGIN)
-        _, _, tail = rest.partition(END)
-        path.write_text(head + text + tail, encoding="utf-8")
-    else:
-        path.write_text(current.rstrip("\n") + "\n\n" + text + "\n", encoding="utf-8")
 
 
 def main() -> int:
@@ -191,7 +167,7 @@ def main() -> int:
     text = markdown(result, command)
     print(text)
     if args.write:
-        write_section(text, ROOT / "BENCHMARKS.md")
+        write_section(SECTION, HEADING, text)
         (ROOT / "bench" / "results").mkdir(exist_ok=True)
         (ROOT / "bench" / "results" / "can_bus.json").write_text(json.dumps(result, indent=2) + "\n")
         print(f"updated {ROOT / 'BENCHMARKS.md'}")

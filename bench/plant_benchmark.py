@@ -27,9 +27,10 @@ from firmware_sim.pedestrians import Crowd, Vehicle
 from firmware_sim.plant import Plant
 from interfaces.layout import GraphEdge, GraphNode, Layout
 from interfaces.vehicle import load_vehicle
+from tools.benchmarks_md import write_section
 
 ROOT = Path(__file__).resolve().parents[1]
-BEGIN, END = "<!-- plant-bench:begin -->", "<!-- plant-bench:end -->"
+SECTION, HEADING = "plant-bench", "Plant step cost"  # its part of BENCHMARKS.md
 PHYSICS_DT_S = 0.002  # the physics rate group (500 Hz)
 HALL_M = 40.0
 AGV_COUNTS = (1, 10, 50)
@@ -101,9 +102,6 @@ def markdown(results: dict[str, list[dict[str, float]]], runs: int, steps: int, 
         return statistics.median(r[field] for r in results[k])
 
     lines = [
-        BEGIN,
-        "## Plant step cost",
-        "",
         f"Command: `{command}`  ",
         f"Machine: {platform.processor() or platform.machine()}, Python {platform.python_version()}; "
         f"{runs} run(s) of {steps} physics steps ({steps * PHYSICS_DT_S:.0f} s simulated) per configuration, "
@@ -121,20 +119,7 @@ def markdown(results: dict[str, list[dict[str, float]]], runs: int, steps: int, 
         cells = [median(key(n, d, p)) for d in (False, True) for p in (0, PEDESTRIANS)]
         crowd = median(key(n, True, PEDESTRIANS), "crowd_us_per_call")
         lines.append(f"| {n} | " + " | ".join(f"{c:.1f}" for c in cells) + f" | {cells[3] / n:.1f} | {crowd:.0f} |")
-    lines.append(END)
     return "\n".join(lines)
-
-
-def write_section(text: str) -> Path:
-    path = ROOT / "BENCHMARKS.md"
-    current = path.read_text(encoding="utf-8") if path.exists() else "# Benchmarks\n"
-    if BEGIN in current and END in current:
-        head, _, rest = current.partition(BEGIN)
-        _, _, tail = rest.partition(END)
-        path.write_text(head + text + tail, encoding="utf-8")
-    else:
-        path.write_text(current.rstrip("\n") + "\n\n" + text + "\n", encoding="utf-8")
-    return path
 
 
 def main() -> int:
@@ -155,7 +140,7 @@ def main() -> int:
     raw: dict[str, Any] = {"physics_dt_s": PHYSICS_DT_S, "steps": args.steps, "results": results}
     (ROOT / "bench" / "results" / "plant_step.json").write_text(json.dumps(raw, indent=2) + "\n")
     if args.write:
-        print(f"updated {write_section(text)}")
+        print(f"updated {write_section(SECTION, HEADING, text)}")
     return 0
 
 

@@ -34,10 +34,10 @@ from hil.lockstep_can import LockstepCanChannel
 from interfaces.layout import Layout, load_layout
 from interfaces.vehicle import load_vehicle
 from onboard.sensor_frames import SensorFrames
+from tools.benchmarks_md import write_section
 
 ROOT = Path(__file__).resolve().parents[1]
-BEGIN, END = "<!-- scanner-bench:begin -->", "<!-- scanner-bench:end -->"
-HEADING = "## Scanner and marker reader"
+SECTION, HEADING = "scanner-bench", "Scanner and marker reader"  # its part of BENCHMARKS.md
 LAYOUTS = (ROOT / "hil" / "layouts" / "warehouse_a.yaml", ROOT / "hil" / "layouts" / "small_warehouse.yaml")
 REPEATS = 5
 ROUNDS = 3
@@ -169,9 +169,6 @@ def markdown(layout: Layout, scanner: list[dict[str, float]], marker: dict[str, 
     rate_hz = load_vehicle().scanner.rate_hz
     reader_hz = load_vehicle().marker_reader.rate_hz
     lines = [
-        BEGIN,
-        HEADING,
-        "",
         f"Command: `{command}`  ",
         f"Machine: {platform.processor() or platform.machine()}, Python {platform.python_version()}; layout "
         f"`{layout.name}` ({layout.floor_size_m[0]:g} x {layout.floor_size_m[1]:g} m, {len(layout.shelves)} shelves, "
@@ -202,19 +199,8 @@ def markdown(layout: Layout, scanner: list[dict[str, float]], marker: dict[str, 
         f"| sample + frame encoded and sent | {marker['sample_and_frame_us']:.2f} |",
         "",
         f"At {reader_hz:g} Hz: {marker['sample_and_frame_us'] * reader_hz / 1000:.2f} ms per simulated second per AGV.",
-        END,
     ]
     return "\n".join(lines)
-
-
-def write_section(path: Path, text: str) -> None:
-    current = path.read_text(encoding="utf-8") if path.exists() else "# Benchmarks\n"
-    if BEGIN in current and END in current:
-        head, _, rest = current.partition(BEGIN)
-        _, _, tail = rest.partition(END)
-        path.write_text(head + text + tail, encoding="utf-8")
-    else:
-        path.write_text(current.rstrip("\n") + "\n\n" + text + "\n", encoding="utf-8")
 
 
 def main() -> int:
@@ -242,7 +228,7 @@ def main() -> int:
                                              else args.layout), "scanner": scanner, "marker_reader": marker}
     (ROOT / "bench" / "results" / "scanner.json").write_text(json.dumps(result, indent=2) + "\n")
     if args.write:
-        write_section(ROOT / "BENCHMARKS.md", text)
+        write_section(SECTION, HEADING, text)
         print(f"updated {ROOT / 'BENCHMARKS.md'}")
     return 0
 
