@@ -189,6 +189,12 @@ class OnboardComputer:
             torques = np.zeros(4)
         self.master.send_cycle(torques)
 
+    @property
+    def wheel_setpoints_rad_s(self) -> tuple[float, float, float, float]:
+        """The wheel speeds the motion layer asks for now (FL, FR, RL, RR), for observers."""
+        w = self._wheel_setpoints
+        return float(w[0]), float(w[1]), float(w[2]), float(w[3])
+
     def _rolling_feedforward_nm(self, now_us: int) -> np.ndarray:
         """The rolling resistance each wheel must overcome, c_rr N r in the sense of its setpoint, for the
         nominal chassis plus what the lift's load cell weighs: the integrator need not build it at
