@@ -1,5 +1,6 @@
-"""Localization against ground truth, three ways in one run (issue 4): wheel odometry alone, the EKF
-on odometry and gyro, and the vehicle's EKF with floor-code fixes.
+"""Localization against ground truth, four ways in one run (issue 4): wheel odometry alone, the EKF
+on odometry and gyro, the EKF on odometry and the whole IMU (slip detection), and the vehicle's EKF
+with floor-code fixes.
 
     .venv/bin/python bench/localization_benchmark.py [--scenario FILE] [--write]
 
@@ -21,8 +22,10 @@ from hil.scenario import SCENARIOS_DIR, load_scenario
 from hil.sil_bench import SilBench
 from tools.benchmarks_md import write_section
 
-NAMES = {"odometry_only": "wheel odometry only", "ekf_odometry_gyro": "EKF: odometry + gyro",
-         "ekf_odometry_gyro_markers": "EKF: odometry + gyro + floor codes (the vehicle's)"}
+NAMES = {"odometry_only": "wheel odometry only",
+         "ekf_odometry_gyro": "EKF: odometry + gyro (constant-velocity prediction)",
+         "ekf_odometry_imu": "EKF: odometry + gyro + accelerometer, slip detection",
+         "ekf_odometry_imu_markers": "EKF: odometry + IMU + floor codes (the vehicle's)"}
 
 
 def main() -> int:
@@ -50,9 +53,9 @@ def main() -> int:
         "| estimator | position RMSE (cm) | max error (cm) | yaw RMSE (deg) |",
         "| --- | ---: | ---: | ---: |",
     ]
-    for key in ("odometry_only", "ekf_odometry_gyro", "ekf_odometry_gyro_markers"):
+    for key, name in NAMES.items():
         e = agv["estimators"][key]
-        lines.append(f"| {NAMES[key]} | {e['position_rmse_m'] * 100:.2f} | {e['position_max_error_m'] * 100:.2f} | "
+        lines.append(f"| {name} | {e['position_rmse_m'] * 100:.2f} | {e['position_max_error_m'] * 100:.2f} | "
                      f"{e['yaw_rmse_deg']:.3f} |")
     lines.append("")
     lines.append("Goal for the full EKF (issue 4): RMSE under 3 cm, max under 10 cm, yaw RMSE under 1 degree.")

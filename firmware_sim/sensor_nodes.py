@@ -87,6 +87,11 @@ class ImuErrors:
 
 
 class ImuNode(_PeriodicFrameNode):
+    """Gyro z and planar accelerometer. Like a MEMS part's decimation filter (and PX4's delta angle and
+    delta velocity), each sample is the mean of the truth over its period, taken at every firmware
+    tick: a single instant would alias the contact jolts of the rollers (a 2 ms spike of 2 m/s^2 read
+    as 10 ms of it, or missed), and an integrating estimator would carry that error on."""
+
     frame_name = layout.IMU_FRAME
 
     def __init__(self, source: InertialSource, rng: np.random.Generator, errors: ImuErrors = ImuErrors(),
@@ -100,6 +105,26 @@ class ImuNode(_PeriodicFrameNode):
         self.accel_bias_m_s2 = errors.accel_bias_m_s2
         self._walk_scale = np.array([errors.gyro_bias_walk_rad_s_sqrt_s, errors.accel_bias_walk_m_s2_sqrt_s,
                                      errors.accel_bias_walk_m_s2_sqrt_s]) * (self.period_us * 1e-6) ** 0.5
+        self._sum = [0.0, 0.0, 0.0]  # yaw rate, ax, ay summed over the ticks of this period
+        self._ticks = 0
+
+    def tick(self, now_us: int) -> None:
+        ax, ay = self._source.accel_body_m_s2()
+        self._sum[0] += self._source.yaw_rate_rad_s()
+        self._sum[1] += ax
+        self._sum[2] += ay
+        self._ticks += 1
+        super().tick(now_us)
+
+    def _period_mean(self) -> tuple[float, float, float]:
+        if self._ticks == 0:  # sampled without ticks (a direct call): the truth now
+            ax, ay = self._source.accel_body_m_s2()
+            return self._source.yaw_rate_rad_s(), ax, ay
+        n = self._ticks
+        mean = (self._sum[0] / n, self._sum[1] / n, self._sum[2] / n)
+        self._sum = [0.0, 0.0, 0.0]
+        self._ticks = 0
+        return mean
 
     def inject_bias_step(self, gyro_rad_s: float, accel_m_s2: tuple[float, float] = (0.0, 0.0)) -> None:
         """The biases jump by these amounts (a shock, a temperature step) and walk on from there."""
@@ -110,8 +135,8 @@ class ImuNode(_PeriodicFrameNode):
         e = self.errors
         # one draw per sample: white noise (gyro, ax, ay), then the walk increments (gyro, ax, ay)
         draws = self._rng.standard_normal(6)
-        gyro = self._source.yaw_rate_rad_s() + self.gyro_bias_rad_s + e.gyro_noise_rad_s * float(draws[0])
-        ax, ay = self._source.accel_body_m_s2()
+        yaw_rate, ax, ay = self._period_mean()
+        gyro = yaw_rate + self.gyro_bias_rad_s + e.gyro_noise_rad_s * float(draws[0])
         bx, by = self.accel_bias_m_s2
         ax += bx + e.accel_noise_m_s2 * float(draws[1])
         ay += by + e.accel_noise_m_s2 * float(draws[2])

@@ -300,7 +300,7 @@ class SilBench:
             }
             if rig.shadow:
                 per_agv[rig.serial]["estimators"] = {
-                    "ekf_odometry_gyro_markers": _errors(rig.truth, rig.estimate),
+                    "ekf_odometry_imu_markers": _errors(rig.truth, rig.estimate),
                     **{name: _errors(rig.truth, track) for name, track in rig.shadow.items()}}
         collisions = [
             {"time_s": round(ev.time_s, 3), "agv": ev.agv, "other": ev.other,

@@ -1,13 +1,23 @@
-"""Planar EKF fusing wheel odometry and a gyro, built on filterpy's ExtendedKalmanFilter.
+"""Planar EKF fusing wheel odometry, the IMU and floor-code fixes, built on filterpy's ExtendedKalmanFilter.
 
-State (7): [x_m, y_m, yaw_rad, vx_m_s, vy_m_s, yaw_rate_rad_s, gyro_bias_rad_s]; position and yaw in
-the world frame, velocities in the body frame. The motion model is omnidirectional constant velocity:
-a Mecanum vehicle slides sideways, so (unlike a differential-drive model) nothing forces vy to zero.
+State (9): [x_m, y_m, yaw_rad, vx_m_s, vy_m_s, yaw_rate_rad_s, gyro_bias_rad_s, accel_bias_x_m_s2,
+accel_bias_y_m_s2]; position and yaw in the world frame, velocities and biases in the body frame. The
+motion model is omnidirectional: a Mecanum vehicle slides sideways, so (unlike a differential-drive
+model) nothing forces vy to zero.
+
+The accelerometer drives the prediction of the body velocity, as PX4 EKF2 uses the IMU's delta velocity:
+v' = v + (a - b_a - w x v) dt. Without an accelerometer sample the velocity is a random walk (constant
+velocity). Wheel odometry then measures a velocity the IMU already predicts closely, which is what makes
+wheel slip visible: an odometry innovation far outside its covariance (the wheels say one thing, the
+gyro and accelerometer another) marks the odometry as slipping, and while it slips its covariance is
+inflated so that the IMU carries the estimate. (Off the slippery patches the MX-1's odometry is within
+5 mm/s of the truth at the 99th percentile; on oil it errs by up to 0.5 m/s.)
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -16,9 +26,9 @@ from scipy.stats import chi2
 
 from onboard.kinematics import wrap_angle_rad
 
-STATE_DIM = 7
+STATE_DIM = 9
 MARKER_RECOVERY_AFTER = 3  # consecutive gated-out floor-code fixes that mean the estimate drifted
-X, Y, YAW, VX, VY, YAW_RATE, GYRO_BIAS = range(STATE_DIM)
+X, Y, YAW, VX, VY, YAW_RATE, GYRO_BIAS, ACCEL_BIAS_X, ACCEL_BIAS_Y = range(STATE_DIM)
 
 # Both measurement models are linear in the state: H is constant.
 _H_ODOMETRY = np.zeros((3, STATE_DIM))
@@ -41,7 +51,7 @@ class EkfParams:
     initial_velocity_std_m_s: float = 0.05
     initial_bias_std_rad_s: float = 0.01
     # Measurement standard deviations.
-    odometry_velocity_std_m_s: float = 0.02
+    odometry_velocity_std_m_s: float = 0.01  # the MX-1's wheels off the patches: 2 mm/s RMS, 5 mm/s p99
     odometry_yaw_rate_std_rad_s: float = 0.05
     gyro_std_rad_s: float = 0.005
     # A floor-code fix: the reader's noise (2 mm, 5 mrad) and its timing (a read up to 10 ms old, 1 cm
@@ -50,6 +60,28 @@ class EkfParams:
     marker_yaw_std_rad: float = 0.01
     gate_sigma: float = 5.0  # innovation gate, in standard deviations of a 1-D measurement
     initial_yaw_rate_std_rad_s: float = 0.05
+    # The accelerometer as the velocity prediction's input: the noise of one sample held over a period
+    # (the sensor's 0.02 m/s^2 plus what a 100 Hz sample of a chassis on rollers misses).
+    accel_input_std_m_s2: float = 0.05
+    accel_bias_walk_m_s2: float = 1e-3  # random walk of each accelerometer bias
+    initial_accel_bias_std_m_s2: float = 0.02
+    # The estimate is held within the part's bias range (as PX4 EKF2's acc_bias_lim): a velocity change
+    # the accelerometer did not see must not become a bias that drives the prediction away.
+    accel_bias_limit_m_s2: float = 0.1
+    # Slip detection: an odometry innovation beyond this (1-D sigma equivalent, 3-D chi-square as the
+    # gate) marks slip; it lasts until the innovations have stayed inside for slip_hold_s; meanwhile
+    # the odometry's variances are multiplied by slip_variance_factor.
+    slip_gate_sigma: float = 3.5
+    slip_hold_s: float = 0.3
+    # A second test that a drifting prediction cannot fool: over slip_window_s, the change of the
+    # odometry's velocity against the change the accelerometer integrates (off the patches: 9 mm/s at
+    # most over 0.1 s, on oil a median of 8 mm/s and a tail to 0.1 m/s).
+    slip_window_s: float = 0.1
+    slip_delta_threshold_m_s: float = 0.01
+    slip_variance_factor: float = 1e6  # std x 1000: the slipping wheels no longer pull the estimate
+    # Slip that never ends means the prediction, not the wheels, has gone wrong: the velocity
+    # uncertainty is then widened to the disagreement and the odometry trusted again.
+    slip_max_s: float = 10.0  # on oil the MX-1 was seen to slip for 3 s at a stretch
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -78,6 +110,7 @@ class _BodyVelocityEkf(ExtendedKalmanFilter):  # type: ignore[misc]  # filterpy 
     def __init__(self) -> None:
         super().__init__(dim_x=STATE_DIM, dim_z=3)
         self.dt_s = 0.0
+        self.accel: tuple[float, float] | None = None  # the body velocity's rate over this step, if known
 
     def predict_x(self, u: object = 0) -> None:
         x = self.x[:, 0]
@@ -87,6 +120,9 @@ class _BodyVelocityEkf(ExtendedKalmanFilter):  # type: ignore[misc]  # filterpy 
         new[X] += (vx * c - vy * s) * self.dt_s
         new[Y] += (vx * s + vy * c) * self.dt_s
         new[YAW] = wrap_angle_rad(yaw + x[YAW_RATE] * self.dt_s)
+        if self.accel is not None:
+            new[VX] += self.accel[0] * self.dt_s
+            new[VY] += self.accel[1] * self.dt_s
         self.x = new.reshape(STATE_DIM, 1)
 
 
@@ -119,13 +155,29 @@ class PlanarEkf:
             [params.odometry_velocity_std_m_s**2] * 2 + [params.odometry_yaw_rate_std_rad_s**2]
         )
         self._r_gyro = np.array([[params.gyro_std_rad_s**2]])
-        # Continuous process noise density: only the velocities and the bias are driven.
+        self._slip_threshold = gate_threshold(params.slip_gate_sigma, 3)
+        # Continuous process noise density: only the velocities and the biases are driven.
+        bias_walk = [params.gyro_bias_walk_rad_s**2] + [params.accel_bias_walk_m_s2**2] * 2
         self._qc = np.diag(
             [0.0, 0.0, 0.0, params.accel_noise_m_s2**2, params.accel_noise_m_s2**2,
-             params.yaw_accel_noise_rad_s2**2, params.gyro_bias_walk_rad_s**2]
+             params.yaw_accel_noise_rad_s2**2, *bias_walk]
         )
+        # With the accelerometer as input the velocities are driven by its sample noise instead.
+        self._qc_imu = np.diag([0.0, 0.0, 0.0, 0.0, 0.0, params.yaw_accel_noise_rad_s2**2, *bias_walk])
+        self.slip_events = 0  # onsets of slip
+        self.slip_time_s = 0.0  # time spent slipping, at the estimation rate
+        self.slip_resets = 0
+        self._slip_since_s: float | None = None  # time since the present slip began (None: not slipping)
+        self._slip_seen_s = 0.0  # when the odometry last disagreed
+        # The body velocity integrated from the accelerometer alone, and (time, odometry velocity, that
+        # integral) at each odometry update over the last slip window: the differential slip test.
+        self._inertial_v = np.zeros(2)
+        self._odometry_history: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
+        self._time_s = 0.0
         self._kf = _BodyVelocityEkf()
         self._kf.P[GYRO_BIAS, GYRO_BIAS] = params.initial_bias_std_rad_s**2
+        self._kf.P[ACCEL_BIAS_X, ACCEL_BIAS_X] = self._kf.P[ACCEL_BIAS_Y, ACCEL_BIAS_Y] = \
+            params.initial_accel_bias_std_m_s2**2
         self.reset(x_m, y_m, yaw_rad, vx_m_s=vx_m_s, vy_m_s=vy_m_s, yaw_rate_rad_s=yaw_rate_rad_s)
 
     def reset(
@@ -140,47 +192,118 @@ class PlanarEkf:
     ) -> None:
         """Re-initialise pose and velocity with the initial uncertainty.
 
-        The gyro bias estimate and its variance are kept: they belong to the sensor, not to the pose,
-        and take about a minute of driving to learn.
+        The IMU bias estimates and their covariance are kept: they belong to the sensor, not to the
+        pose, and take about a minute of driving to learn.
         """
         p = self.params
-        bias = float(self._kf.x[GYRO_BIAS, 0])
-        bias_var = float(self._kf.P[GYRO_BIAS, GYRO_BIAS])
-        x = np.array([x_m, y_m, wrap_angle_rad(yaw_rad), vx_m_s, vy_m_s, yaw_rate_rad_s, bias])
+        biases = slice(GYRO_BIAS, STATE_DIM)
+        bias = self._kf.x[biases, 0].copy()
+        bias_cov = self._kf.P[biases, biases].copy()
+        x = np.array([x_m, y_m, wrap_angle_rad(yaw_rad), vx_m_s, vy_m_s, yaw_rate_rad_s, *bias])
         self._kf.x = x.reshape(STATE_DIM, 1)
-        self._kf.P = np.diag(
+        P = np.zeros((STATE_DIM, STATE_DIM))
+        P[:GYRO_BIAS, :GYRO_BIAS] = np.diag(
             [p.initial_position_std_m**2, p.initial_position_std_m**2, p.initial_yaw_std_rad**2,
-             p.initial_velocity_std_m_s**2, p.initial_velocity_std_m_s**2,
-             p.initial_yaw_rate_std_rad_s**2, bias_var]
+             p.initial_velocity_std_m_s**2, p.initial_velocity_std_m_s**2, p.initial_yaw_rate_std_rad_s**2]
         )
+        P[biases, biases] = bias_cov
+        self._kf.P = P
+        self._slip_since_s = None
 
-    def predict(self, dt_s: float) -> None:
+    def predict(self, dt_s: float, accel_body_m_s2: tuple[float, float] | None = None) -> None:
+        """Propagate over dt_s; with the accelerometer's body-frame sample (m/s^2), the velocity follows it."""
         if not dt_s > 0.0:
             raise ValueError(f"dt_s must be positive, got {dt_s}")
         x = self._kf.x[:, 0]
-        yaw, vx, vy = x[YAW], x[VX], x[VY]
+        yaw, vx, vy, wz = x[YAW], x[VX], x[VY], x[YAW_RATE]
         c, s = math.cos(yaw), math.sin(yaw)
         # A = d f / d x of the continuous model; the Euler step x + f(x) dt has Jacobian I + A dt.
         A = np.zeros((STATE_DIM, STATE_DIM))
         A[X, YAW], A[X, VX], A[X, VY] = -vx * s - vy * c, c, -s
         A[Y, YAW], A[Y, VX], A[Y, VY] = vx * c - vy * s, s, c
         A[YAW, YAW_RATE] = 1.0
+        qc = self._qc
+        accel: tuple[float, float] | None = None
+        if accel_body_m_s2 is not None:
+            # The accelerometer reads the body velocity's rate plus the transport term w x v:
+            # dvx/dt = ax - bx + w vy, dvy/dt = ay - by - w vx.
+            ax, ay = accel_body_m_s2
+            accel = (ax - x[ACCEL_BIAS_X] + wz * vy, ay - x[ACCEL_BIAS_Y] - wz * vx)
+            A[VX, VY], A[VX, YAW_RATE], A[VX, ACCEL_BIAS_X] = wz, vy, -1.0
+            A[VY, VX], A[VY, YAW_RATE], A[VY, ACCEL_BIAS_Y] = -wz, -vx, -1.0
+            qc = self._qc_imu
         # Discrete Q from the density by the series of exp(A t) Qc exp(A t)^T integrated over dt: the
         # dt² and dt³ terms carry the velocity noise into position and yaw (the constant-velocity Q).
-        qc = self._qc
         Q = qc * dt_s + (A @ qc + qc @ A.T) * dt_s**2 / 2.0 + A @ qc @ A.T * dt_s**3 / 3.0
+        if accel is None:
+            self._odometry_history.clear()  # the differential test needs the accelerometer throughout
+        else:
+            self._inertial_v += np.array(accel) * dt_s
+            # One sample's noise held over the step: a velocity error of accel_input_std dt.
+            Q[VX, VX] += (self.params.accel_input_std_m_s2 * dt_s) ** 2
+            Q[VY, VY] += (self.params.accel_input_std_m_s2 * dt_s) ** 2
         self._kf.F = np.eye(STATE_DIM) + A * dt_s
         self._kf.Q = Q
         self._kf.dt_s = dt_s
+        self._kf.accel = accel
         self._kf.predict()
+        self._time_s += dt_s
+        if self._slip_since_s is not None:
+            self.slip_time_s += dt_s
 
     def update_odometry(self, vx_m_s: float, vy_m_s: float, yaw_rate_rad_s: float) -> bool:
-        """Fuse the body twist from the wheels. False (and counted) if the gate rejected it."""
+        """Fuse the body twist from the wheels, with slip detection when the accelerometer drives the
+        prediction. False (and counted) if the gate rejected it."""
         z = np.array([[vx_m_s], [vy_m_s], [yaw_rate_rad_s]])
-        accepted = self._fuse(z, _H_ODOMETRY, self._r_odometry, self._odometry_threshold)
+        innovation = z - _H_ODOMETRY @ self._kf.x
+        S = _H_ODOMETRY @ self._kf.P @ _H_ODOMETRY.T + self._r_odometry
+        if self._kf.accel is not None:
+            nis = (innovation.T @ np.linalg.solve(S, innovation)).item()
+            self._detect_slip(nis > self._slip_threshold or self._velocity_change_disagrees(vx_m_s, vy_m_s),
+                              innovation)
+        else:
+            # Without the accelerometer the wheels are the only measure of the velocity: nothing to
+            # check them against but the gate.
+            self._slip_since_s = None
+        R = self._r_odometry * self.params.slip_variance_factor if self.slipping else self._r_odometry
+        accepted = self._fuse(z, _H_ODOMETRY, R, self._odometry_threshold)
         if not accepted:
             self.rejected_odometry += 1
         return accepted
+
+    def _velocity_change_disagrees(self, vx_m_s: float, vy_m_s: float) -> bool:
+        """The odometry's velocity changed over the slip window by more than the accelerometer says."""
+        history = self._odometry_history
+        history.append((self._time_s, np.array([vx_m_s, vy_m_s]), self._inertial_v.copy()))
+        while len(history) > 1 and self._time_s - history[1][0] >= self.params.slip_window_s - 1e-9:
+            history.popleft()
+        t0, odometry0, inertial0 = history[0]
+        if self._time_s - t0 < self.params.slip_window_s - 1e-9:
+            return False  # not a whole window yet
+        residual = (history[-1][1] - odometry0) - (self._inertial_v - inertial0)
+        return bool(math.hypot(residual[0], residual[1]) > self.params.slip_delta_threshold_m_s)
+
+    def _detect_slip(self, disagrees: bool, innovation: np.ndarray) -> None:
+        p = self.params
+        if disagrees:
+            self._slip_seen_s = self._time_s
+            if self._slip_since_s is None:
+                self._slip_since_s = self._time_s
+                self.slip_events += 1
+            elif self._time_s - self._slip_since_s > p.slip_max_s:
+                # The wheels cannot slip this long at a stretch: the predicted velocity is what is off.
+                for i, state in enumerate((VX, VY, YAW_RATE)):
+                    self._kf.P[state, state] += float(innovation[i, 0]) ** 2
+                self.slip_resets += 1
+                self._slip_since_s = None
+            return
+        if self._slip_since_s is not None and self._time_s - self._slip_seen_s >= p.slip_hold_s:
+            self._slip_since_s = None
+
+    @property
+    def slipping(self) -> bool:
+        """The wheel odometry disagrees with the IMU now (and its covariance is inflated)."""
+        return self._slip_since_s is not None
 
     def update_gyro(self, yaw_rate_rad_s: float) -> bool:
         """Fuse a gyro reading, modelled as the yaw rate plus the bias. False if gated out."""
@@ -223,6 +346,8 @@ class PlanarEkf:
             return False
         self._kf.update(z, HJacobian=lambda _x: H, Hx=lambda x: H @ x, R=R)
         self._kf.x[YAW, 0] = wrap_angle_rad(float(self._kf.x[YAW, 0]))
+        limit = self.params.accel_bias_limit_m_s2
+        self._kf.x[ACCEL_BIAS_X:, 0] = np.clip(self._kf.x[ACCEL_BIAS_X:, 0], -limit, limit)
         return True
 
     @property

@@ -1,6 +1,8 @@
 """Shadow estimators fed the same measurements as the vehicle's EKF, for a benchmark to compare
-against ground truth in one run: wheel odometry alone (dead reckoning) and the EKF without the floor
-codes. They never steer the vehicle: the live EKF (odometry, gyro and floor codes) does.
+against ground truth in one run: wheel odometry alone (dead reckoning), the EKF on odometry and gyro
+(constant-velocity prediction, no slip detection to speak of), and the EKF on odometry and the whole
+IMU (the accelerometer predicts, slip is detected) without the floor codes. They never steer the
+vehicle: the live EKF (odometry, IMU and floor codes) does.
 """
 
 from __future__ import annotations
@@ -28,20 +30,23 @@ class DeadReckoning:
 class EstimatorComparison:
     def __init__(self, params: EkfParams, x_m: float, y_m: float, yaw_rad: float) -> None:
         self.odometry_only = DeadReckoning(x_m, y_m, yaw_rad)
-        self.ekf_without_markers = PlanarEkf(params, x_m, y_m, yaw_rad)
+        self.ekf_odometry_gyro = PlanarEkf(params, x_m, y_m, yaw_rad)
+        self.ekf_odometry_imu = PlanarEkf(params, x_m, y_m, yaw_rad)
         self._last_twist = (0.0, 0.0, 0.0)
 
-    def step(self, dt_s: float, odometry: tuple[float, float, float] | None, gyro_rad_s: float | None) -> None:
+    def step(self, dt_s: float, odometry: tuple[float, float, float] | None, gyro_rad_s: float | None,
+             accel_body_m_s2: tuple[float, float] | None = None) -> None:
         if odometry is not None:
             self._last_twist = odometry
         self.odometry_only.step(dt_s, *self._last_twist)  # the newest twist holds until the next
-        ekf = self.ekf_without_markers
-        ekf.predict(dt_s)
-        if odometry is not None:
-            ekf.update_odometry(*odometry)
-        if gyro_rad_s is not None:
-            ekf.update_gyro(gyro_rad_s)
+        for ekf, accel in ((self.ekf_odometry_gyro, None), (self.ekf_odometry_imu, accel_body_m_s2)):
+            ekf.predict(dt_s, accel)
+            if odometry is not None:
+                ekf.update_odometry(*odometry)
+            if gyro_rad_s is not None:
+                ekf.update_gyro(gyro_rad_s)
 
     def poses(self) -> dict[str, tuple[float, float, float]]:
-        d, e = self.odometry_only, self.ekf_without_markers
-        return {"odometry_only": (d.x_m, d.y_m, d.yaw_rad), "ekf_odometry_gyro": (e.x_m, e.y_m, e.yaw_rad)}
+        d, g, i = self.odometry_only, self.ekf_odometry_gyro, self.ekf_odometry_imu
+        return {"odometry_only": (d.x_m, d.y_m, d.yaw_rad), "ekf_odometry_gyro": (g.x_m, g.y_m, g.yaw_rad),
+                "ekf_odometry_imu": (i.x_m, i.y_m, i.yaw_rad)}

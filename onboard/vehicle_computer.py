@@ -18,6 +18,7 @@ import can
 import numpy as np
 
 from interfaces import rates
+from interfaces.can import layout
 from interfaces.layout import FloorMarker, Layout
 from interfaces.transport import Clock, Transport
 from interfaces.vda5050 import (
@@ -151,6 +152,7 @@ class OnboardComputer:
         self._wheel_accel_setpoints = np.zeros(4)
         self._odometry: tuple[float, float, float] | None = None
         self._last_imu_count = 0
+        self._accel: tuple[float, float] | None = None  # the newest accelerometer sample, body frame
         self._last_tpdo_counts: tuple[int, ...] = ()
         self._online = False
         self._last_state_us: int | None = None
@@ -207,20 +209,31 @@ class OnboardComputer:
         return torque_nm * np.clip(self._wheel_setpoints / ROLLING_FF_RAMP_RAD_S, -1.0, 1.0)
 
     def estimation(self, now_us: int) -> None:
-        """EKF: predict, then fuse the newest wheel odometry, gyro sample and floor-code fix."""
+        """EKF: predict on the accelerometer, then fuse the newest wheel odometry (slip-checked), gyro
+        sample and floor-code fix."""
         dt_s = rates.RATES["estimation"].period_us / 1e6
-        self.ekf.predict(dt_s)
-        odometry, gyro = self._odometry, None
-        if odometry is not None:
-            self.ekf.update_odometry(*odometry)
-            self._odometry = None
         imu = self.sensors.imu
+        gyro: float | None = None
         if imu.received != self._last_imu_count:
             self._last_imu_count = imu.received
             gyro = float(imu.values["yaw_rate"])
+            status = int(imu.values.get("status", 0))
+            # A saturated axis reads the range, not the motion: predict without it rather than on it.
+            self._accel = None if status & layout.IMU_STATUS_ACCEL_SATURATED else \
+                (float(imu.values["accel_x"]), float(imu.values["accel_y"]))
+            if status & layout.IMU_STATUS_GYRO_SATURATED:
+                gyro = None
+        if not imu.fresh(now_us):
+            self._accel = None
+        self.ekf.predict(dt_s, self._accel)
+        odometry = self._odometry
+        if odometry is not None:
+            self.ekf.update_odometry(*odometry)
+            self._odometry = None
+        if gyro is not None:
             self.ekf.update_gyro(gyro)
         if self.comparison is not None:
-            self.comparison.step(dt_s, odometry, gyro)
+            self.comparison.step(dt_s, odometry, gyro, self._accel)
         reading = self.sensors.latest_marker
         if reading is not None:
             checked = self.markers.check(reading, self.ekf.x_m, self.ekf.y_m, self.ekf.yaw_rad)

@@ -36,6 +36,8 @@ COB_HEARTBEAT_BASE = 0x700
 
 # Names of the sensor frames in sensors.dbc.
 IMU_FRAME = "IMU_DATA"
+IMU_STATUS_GYRO_SATURATED = 0x01  # IMU_DATA.status bits (sensors.dbc)
+IMU_STATUS_ACCEL_SATURATED = 0x02
 BMS_FRAME = "BMS_STATUS"
 ESTOP_FRAME = "ESTOP_STATUS"
 SCANNER_FRAME = "SCANNER_SCAN"  # multiplexed: a header and the range frames of one scan

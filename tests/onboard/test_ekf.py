@@ -221,3 +221,106 @@ def test_codes_that_keep_disagreeing_mean_the_estimate_drifted_and_it_recovers()
     assert ekf.update_marker_fix(1.25, 2.0, 0.0)  # the third in a row: the uncertainty widens, the fix is taken
     assert ekf.marker_recoveries == 1 and ekf.x_m == pytest.approx(1.25, abs=0.01)
     assert ekf.update_marker_fix(1.25, 2.0, 0.0) and ekf.marker_recoveries == 1
+
+
+# -- the accelerometer in the prediction, and slip detection --------------------------------------------
+
+
+def drive_with_imu(ekf: PlanarEkf, steps: int, true_v: Callable[[int], Twist], odometry_v: Callable[[int], Twist],
+                   accel: Callable[[int], tuple[float, float]]) -> list[bool]:
+    """Predict on the accelerometer, then fuse odometry and gyro; returns the slip flag after each step."""
+    flags = []
+    for k in range(1, steps + 1):
+        ekf.predict(DT_S, accel(k))
+        ekf.update_odometry(*odometry_v(k))
+        ekf.update_gyro(true_v(k)[2])
+        flags.append(ekf.slipping)
+    return flags
+
+
+def test_the_accelerometer_alone_carries_the_velocity() -> None:
+    ekf = PlanarEkf(PARAMS)
+    for _ in range(100):  # 1 s at 0.5 m/s^2 forward, no odometry at all
+        ekf.predict(DT_S, (0.5, 0.0))
+    assert ekf.velocity_body[0] == pytest.approx(0.5, abs=1e-6)
+    assert ekf.x_m == pytest.approx(0.25, abs=0.01)
+
+
+def test_a_turn_at_constant_body_velocity_reads_only_the_transport_term() -> None:
+    """Driving a circle at vx = 0.5 m/s, w = 0.5 rad/s, the accelerometer reads the centripetal w vx to
+    the left; the predicted body velocity must stay constant, and the wheels agree (no slip)."""
+    vx, w = 0.5, 0.5
+    ekf = PlanarEkf(PARAMS, vx_m_s=vx, yaw_rate_rad_s=w)
+    flags = drive_with_imu(ekf, 1000, lambda _k: (vx, 0.0, w), lambda _k: (vx, 0.0, w), lambda _k: (0.0, w * vx))
+    assert not any(flags)
+    assert ekf.velocity_body[0] == pytest.approx(vx, abs=2e-3)
+    assert ekf.velocity_body[1] == pytest.approx(0.0, abs=2e-3)
+    x, y, _ = arc_pose(vx, 0.0, w, 10.0)
+    assert math.hypot(ekf.x_m - x, ekf.y_m - y) < 0.02
+
+
+def test_spinning_wheels_are_detected_and_the_imu_carries_the_estimate() -> None:
+    """Cruising at 0.5 m/s onto oil: the wheels speed up to 0.8 m/s within 0.3 s while the vehicle does
+    not (the accelerometer reads nothing). Slip within 0.1 s, the estimate stays at 0.5 m/s."""
+    ekf = PlanarEkf(PARAMS, vx_m_s=0.5)
+    cruise = drive_with_imu(ekf, 100, lambda _k: (0.5, 0.0, 0.0), lambda _k: (0.5, 0.0, 0.0), lambda _k: (0.0, 0.0))
+    assert not any(cruise)
+    x_before = ekf.x_m
+    spin = drive_with_imu(ekf, 100, lambda _k: (0.5, 0.0, 0.0), lambda k: (0.5 + min(k, 30) * 0.01, 0.0, 0.0),
+                          lambda _k: (0.0, 0.0))
+    assert spin.index(True) < 10 and all(spin[10:])
+    assert ekf.slip_events == 1
+    assert ekf.velocity_body[0] == pytest.approx(0.5, abs=0.01)
+    assert ekf.x_m - x_before == pytest.approx(0.5, abs=0.01)  # 1 s at 0.5 m/s, not at the wheels' 0.8
+    # Grip again: the slip ends after the hold time and the odometry is fused as before.
+    grip = drive_with_imu(ekf, 100, lambda _k: (0.5, 0.0, 0.0), lambda _k: (0.5, 0.0, 0.0), lambda _k: (0.0, 0.0))
+    # (The wheels' drop back to 0.5 m/s is itself a change the accelerometer did not see, for one window.)
+    end_steps = round((PARAMS.slip_window_s + PARAMS.slip_hold_s) / DT_S) + 2
+    assert not any(grip[end_steps:]) and any(grip)
+    assert ekf.slip_events == 1
+    assert 1.0 + PARAMS.slip_hold_s <= ekf.slip_time_s <= 1.0 + end_steps * DT_S
+
+
+def test_slow_creeping_slip_is_caught_by_the_differential_test() -> None:
+    """Wheels that gain on the vehicle by 0.15 m/s per second never jump, but over 0.1 s their speed
+    changes by 1.5 cm/s more than the accelerometer says."""
+    ekf = PlanarEkf(PARAMS, vx_m_s=0.5)
+    drive_with_imu(ekf, 100, lambda _k: (0.5, 0.0, 0.0), lambda _k: (0.5, 0.0, 0.0), lambda _k: (0.0, 0.0))
+    flags = drive_with_imu(ekf, 100, lambda _k: (0.5, 0.0, 0.0), lambda k: (0.5 + 0.0015 * k, 0.0, 0.0),
+                           lambda _k: (0.0, 0.0))
+    assert any(flags[:25])
+    assert ekf.velocity_body[0] == pytest.approx(0.5, abs=0.01)
+
+
+@pytest.mark.parametrize(("true_speed_m_s", "resets"), [(0.8, 0), (2.0, 1)])
+def test_a_velocity_the_accelerometer_missed_is_taken_in_the_end(true_speed_m_s: float, resets: int) -> None:
+    """An accelerometer that reads zero while the vehicle really sped up (a failing sensor) must not hold
+    the estimate off the wheels for ever. A small gap is taken once the velocity's uncertainty (the
+    accelerometer bias, integrated) has grown to explain it; one it never explains, after slip_max_s."""
+    ekf = PlanarEkf(PARAMS, vx_m_s=0.5)
+    steps = round((PARAMS.slip_max_s + 2.0) / DT_S)
+    drive_with_imu(ekf, steps, lambda _k: (true_speed_m_s, 0.0, 0.0), lambda _k: (true_speed_m_s, 0.0, 0.0),
+                   lambda _k: (0.0, 0.0))
+    assert ekf.slip_resets == resets
+    assert not ekf.slipping and ekf.slip_time_s <= PARAMS.slip_max_s + 0.5
+    assert ekf.velocity_body[0] == pytest.approx(true_speed_m_s, abs=0.01)
+    assert abs(ekf.state[7]) <= PARAMS.accel_bias_limit_m_s2  # held within the part's range throughout
+
+
+def test_without_the_accelerometer_nothing_is_called_slip() -> None:
+    ekf = PlanarEkf(PARAMS, vx_m_s=0.5)
+    for k in range(1, 101):
+        ekf.predict(DT_S)
+        ekf.update_odometry(0.5 + min(k, 30) * 0.01, 0.0, 0.0)
+        assert not ekf.slipping
+    assert ekf.slip_events == 0
+    assert ekf.velocity_body[0] == pytest.approx(0.8, abs=0.01)  # the wheels are all it has
+
+
+def test_the_accelerometer_bias_is_learned_from_the_wheels() -> None:
+    bias = (0.03, -0.02)
+    ekf = PlanarEkf(PARAMS)
+    drive_with_imu(ekf, 6000, lambda _k: (0.0, 0.0, 0.0), lambda _k: (0.0, 0.0, 0.0), lambda _k: bias)
+    state = ekf.state
+    assert state[7] == pytest.approx(bias[0], abs=0.003) and state[8] == pytest.approx(bias[1], abs=0.003)
+    assert ekf.slip_events == 0

@@ -1,4 +1,4 @@
-"""Shadow estimators for the localization benchmark: dead reckoning and the EKF without floor codes."""
+"""Shadow estimators for the localization benchmark: dead reckoning and the EKFs without floor codes."""
 
 from __future__ import annotations
 
@@ -32,4 +32,4 @@ def test_the_comparison_holds_the_last_twist_between_odometry_samples() -> None:
     comparison.step(0.01, (1.0, 0.0, 0.0), None)
     comparison.step(0.01, None, 0.0)  # no new odometry: the wheels still turn as last reported
     assert comparison.poses()["odometry_only"][0] == pytest.approx(0.02)
-    assert set(comparison.poses()) == {"odometry_only", "ekf_odometry_gyro"}
+    assert set(comparison.poses()) == {"odometry_only", "ekf_odometry_gyro", "ekf_odometry_imu"}
