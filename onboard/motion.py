@@ -50,6 +50,7 @@ class TwistProfile:
         self._target = np.zeros(_DOFS)
         self._requested = np.zeros(_DOFS)  # what set_target asked for, before the speed cap
         self.speed_cap_m_s = math.inf
+        self._braked = False  # the last period was a protective brake
         self._write_state()
         self._input.target_velocity = [0.0] * _DOFS
         self._input.target_acceleration = [0.0] * _DOFS
@@ -79,6 +80,13 @@ class TwistProfile:
 
     def step(self) -> tuple[float, float, float]:
         """Advance one dt_s and return the twist to command now."""
+        if self._braked:
+            # A brake ends as it began, without a jerk limit: ruckig starts from the speed it left, at
+            # zero acceleration. Handed the stop deceleration (beyond max_accel), it wound that down at
+            # the jerk limit and the speed ran on through zero into reverse.
+            self._braked = False
+            self._accel = np.zeros(_DOFS)
+            self._write_state()
         try:
             result = self._otg.update(self._input, self._output)
         except RuckigError:
@@ -105,6 +113,7 @@ class TwistProfile:
         # Standing, the profile restarts from rest: a leftover deceleration would only jerk the start.
         self._accel = (new - v) / self.dt_s if new.any() else np.zeros(_DOFS)
         self._velocity = new
+        self._braked = True
         self._write_state()
         return self.current
 

@@ -195,3 +195,23 @@ def test_brake_slows_at_the_given_deceleration_along_the_direction_of_travel() -
     jerk = np.diff(np.vstack([np.zeros(3), accels]), axis=0) / DT_S
     assert np.all(np.abs(jerk[:, :2]) <= LIMITS.max_jerk_m_s3 * (1 + 1e-6))
     assert twists[0] == pytest.approx((0.0, 0.0, 0.0), abs=1e-3)  # from rest: no leftover deceleration
+
+
+def test_after_braking_to_a_speed_cap_ruckig_holds_it_without_undershoot_or_reverse() -> None:
+    """The warning field brakes at the stop deceleration (beyond max_accel) down to its cap, then ruckig
+    takes over: from the braked speed at zero acceleration, so the limits hold and the speed stays
+    at the cap (handed the stop deceleration it ran on through zero into reverse)."""
+    profile = TwistProfile(LIMITS, DT_S)
+    profile.set_target(1.0, 0.0, 0.0)
+    run(profile, 600)
+    profile.set_speed_cap(0.3)
+    while profile.current[0] > 0.3:
+        profile.brake(1.5, 1.0)
+    assert profile.accel[0] == pytest.approx(-1.5)  # the brake's own deceleration, for observers
+    braked_to = profile.current[0]
+    twists, accels = run(profile, 300)
+    assert np.all(np.abs(accels) <= np.array([LIMITS.max_accel_m_s2] * 2 + [LIMITS.max_yaw_accel_rad_s2]) + TOL)
+    jerk = np.diff(accels, axis=0) / DT_S
+    assert np.all(np.abs(jerk[:, :2]) <= LIMITS.max_jerk_m_s3 * (1 + 1e-6))
+    assert twists[:, 0].min() >= braked_to - 1e-9  # no undershoot below where the brake left it
+    assert twists[-1, 0] == pytest.approx(0.3, abs=1e-6)
