@@ -294,9 +294,14 @@ class SilBench:
                 "energy_used_kj": round(rig.firmware.bms.energy_used_j / 1000.0, 3),
                 "payload_kg": round(rig.firmware.body.payload_kg, 3),  # on the lift at the end of the run
                 "deadline_overruns": sum(t.overruns for t in c.timers.values()),
+                # Starts past their deadline on the groups' own (simulated) clock: 0 in lockstep, and repeatable.
+                "late_periods": sum(t.scheduled_period.late for t in c.timers.values()),
                 "can_bus": rig.channel.bus_report(),
                 "marker_fixes": {"fused": c.ekf.fused_marker, "gated_out": c.ekf.rejected_marker,
                                  "refused_by_map_check": c.markers.unknown + c.markers.implausible},
+                "estimator": {"rejected_odometry": c.ekf.rejected_odometry, "rejected_gyro": c.ekf.rejected_gyro,
+                              "slip_events": c.ekf.slip_events, "slip_time_s": round(c.ekf.slip_time_s, 2),
+                              "slip_resets": c.ekf.slip_resets},
             }
             if rig.shadow:
                 per_agv[rig.serial]["estimators"] = {
@@ -350,7 +355,8 @@ class SilBench:
         }
 
     def timing_breakdown(self) -> dict[str, Any]:
-        """Wall time per lockstep node, per simulated second and per call."""
+        """Wall time per lockstep node, per simulated second and per call; each onboard rate group's
+        execution time and its period on the simulated and the wall clock (onboard/timing.py)."""
         sim_s = self.clock.now_s() or 1.0
         nodes: dict[str, dict[str, float]] = {}
         for key, entry in sorted(self.scheduler.timing.items()):

@@ -4,7 +4,10 @@ Non-blocking throughout (it advances one step per wheel-loop cycle), so the same
 lockstep bench and against a real bus. Sequence (docs/architecture.md, 'CAN side'):
 reset communication -> every boot-up seen -> SDO configuration and reads -> NMT start -> 402 enable
 -> OPERATIONAL. A missing heartbeat, an EMCY, a drive dropping out of 'operation enabled', or a step
-that times out latches FAULT: every drive gets quick stop and zero torque.
+that times out latches FAULT: every drive gets quick stop and zero torque. `recover` leaves FAULT once
+every drive is heard again (fault reset, then the enable sequence). The vehicle may also ask for a
+quick stop of every drive while the master stays operational (`request_quick_stop`); released, the
+drives are enabled again.
 """
 
 from __future__ import annotations
@@ -26,6 +29,8 @@ from onboard.sdo_client import SdoClient
 
 _EMCY = struct.Struct("<HB5s")
 PDO_TIMEOUT_CYCLES = 4  # SYNC periods without a drive's TPDO1 before its wheel speed counts as lost
+# What a drive may show while a quick stop is asked for: not yet latched, ramping, or stopped (option code 2).
+_QUICK_STOP_STATES = (DriveState.OPERATION_ENABLED, DriveState.QUICK_STOP_ACTIVE, DriveState.SWITCH_ON_DISABLED)
 
 
 class MasterPhase(Enum):
@@ -81,7 +86,10 @@ class MasterStats:
     heartbeats_received: int = 0
     emcy_received: int = 0
     malformed_frames: int = 0
-    faults: list[MasterFault] = field(default_factory=list)
+    faults: list[MasterFault] = field(default_factory=list)  # the causes of the present FAULT
+    cleared_faults: list[MasterFault] = field(default_factory=list)  # causes of FAULTs recovered from
+    recoveries: int = 0
+    quick_stops: int = 0  # quick stops asked for by the vehicle (not counting FAULT)
 
 
 class CanopenMaster:
@@ -100,6 +108,7 @@ class CanopenMaster:
         self._tpdo2 = layout.tpdo2()
         self._configured_at_us: int | None = None
         self._resets = 0
+        self.quick_stop_requested = False
 
     # -- receive -----------------------------------------------------------------------------------
     def handle(self, cob_id: int, data: bytes, now_us: int) -> bool:
@@ -186,7 +195,9 @@ class CanopenMaster:
                 self._configured_at_us = now_us
                 self._enter(MasterPhase.ENABLING, now_us)
         elif phase is MasterPhase.ENABLING:
-            if all(d.drive_state is DriveState.OPERATION_ENABLED for d in self.drives.values()):
+            if self.quick_stop_requested:
+                self._phase_since_us = now_us  # held by the vehicle: the enable timeout counts from the release
+            elif all(d.drive_state is DriveState.OPERATION_ENABLED for d in self.drives.values()):
                 self._enter(MasterPhase.OPERATIONAL, now_us)
             elif now_us - self._phase_since_us > self.config.enable_timeout_ms * 1000:
                 laggard = next(d for d in self.drives.values() if d.drive_state is not DriveState.OPERATION_ENABLED)
@@ -200,8 +211,9 @@ class CanopenMaster:
     def _watch_operation(self, now_us: int) -> None:
         """In operation every drive must stay enabled, NMT operational, and answer each SYNC."""
         pdo_timeout_us = PDO_TIMEOUT_CYCLES * rates.RATES["wheel_loop"].period_us
+        allowed = _QUICK_STOP_STATES if self.quick_stop_requested else (DriveState.OPERATION_ENABLED,)
         for d in self.drives.values():
-            if d.drive_state is not DriveState.OPERATION_ENABLED:
+            if d.drive_state not in allowed:
                 state = d.drive_state.value if d.drive_state else "unknown"
                 self._fault("driveFault", d.node_id, f"drive {d.node_id} ({d.wheel}) left operation: {state}", now_us)
                 return
@@ -280,7 +292,8 @@ class CanopenMaster:
                 controlword = self._controlword_for(d)
                 torque = 0
                 demand_nm = float(torques_nm[i])
-                if self.phase is MasterPhase.OPERATIONAL and d.rated_torque_nm and math.isfinite(demand_nm):
+                if (self.phase is MasterPhase.OPERATIONAL and not self.quick_stop_requested and d.rated_torque_nm
+                        and math.isfinite(demand_nm)):
                     limit = self.config.max_torque_permille
                     torque = max(-limit, min(limit, round(demand_nm * 1000.0 / d.rated_torque_nm)))
                 self._send(layout.COB_RPDO1_BASE + nid, self._rpdo.pack(controlword, torque))
@@ -290,7 +303,7 @@ class CanopenMaster:
             self.stats.syncs_sent += 1
 
     def _controlword_for(self, d: DriveStatus) -> int:
-        if self.phase is MasterPhase.FAULT:
+        if self.phase is MasterPhase.FAULT or self.quick_stop_requested:
             return int(Controlword.QUICK_STOP)
         state = d.drive_state
         if state is DriveState.FAULT:
@@ -302,6 +315,55 @@ class CanopenMaster:
         if state is DriveState.READY_TO_SWITCH_ON:
             return int(Controlword.SWITCH_ON)
         return int(Controlword.ENABLE_OPERATION)
+
+    # -- the vehicle's requests -----------------------------------------------------------------------
+    def request_quick_stop(self, active: bool, now_us: int) -> None:
+        """Quick stop every drive (CiA 402 transition 11: each drive's own ramp, then its brake) while
+        `active`, for a reason of the vehicle's: the master stays OPERATIONAL and keeps watching the
+        drives. Released, the drives are enabled again (ENABLING, then OPERATIONAL)."""
+        if active == self.quick_stop_requested:
+            return
+        self.quick_stop_requested = active
+        if active:
+            self.stats.quick_stops += 1
+        elif self.phase is MasterPhase.OPERATIONAL:
+            self._enter(MasterPhase.ENABLING, now_us)
+
+    def recovery_refusal(self, now_us: int) -> str | None:
+        """Why `recover` would refuse now (None: it would not, or there is no FAULT to recover from)."""
+        if self.phase is not MasterPhase.FAULT:
+            return None
+        if self._configured_at_us is None:
+            return "the drives were never configured: restart the vehicle"
+        heartbeat_us = self.config.consumer_timeout_ms * 1000
+        pdo_us = PDO_TIMEOUT_CYCLES * rates.RATES["wheel_loop"].period_us
+        for d in self.drives.values():
+            name = f"drive {d.node_id} ({d.wheel})"
+            if d.last_heartbeat_us is None or now_us - d.last_heartbeat_us > heartbeat_us:
+                return f"no heartbeat from {name}"
+            if d.nmt_state is not NmtState.OPERATIONAL:
+                state = d.nmt_state.name if d.nmt_state is not None else "unknown"
+                return f"{name} reports NMT {state}: restart the vehicle"
+            if d.tpdo1_us is None or now_us - d.tpdo1_us > pdo_us:
+                return f"no TPDO1 from {name}"
+        return None
+
+    def recover(self, now_us: int) -> str | None:
+        """Leave FAULT once every drive is heard again: the faults move to `stats.cleared_faults` and the
+        drives are enabled again, with a fault reset for a drive in FAULT (a drive whose cause persists
+        refuses it, and the enable timeout then reports that). Returns why not, or None."""
+        if self.phase is not MasterPhase.FAULT:
+            return f"the master is {self.phase.value}, not in fault"
+        refusal = self.recovery_refusal(now_us)
+        if refusal is not None:
+            return refusal
+        self.stats.cleared_faults.extend(self.stats.faults)
+        self.stats.faults.clear()
+        self.stats.recoveries += 1
+        for d in self.drives.values():
+            d.fault_reset_toggle = False
+        self._enter(MasterPhase.ENABLING, now_us)
+        return None
 
     # -- measurements ------------------------------------------------------------------------------
     def wheel_speeds_rad_s(self) -> np.ndarray:

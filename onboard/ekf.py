@@ -35,6 +35,7 @@ _H_ODOMETRY = np.zeros((3, STATE_DIM))
 _H_ODOMETRY[0, VX] = _H_ODOMETRY[1, VY] = _H_ODOMETRY[2, YAW_RATE] = 1.0
 _H_GYRO = np.zeros((1, STATE_DIM))
 _H_GYRO[0, YAW_RATE] = _H_GYRO[0, GYRO_BIAS] = 1.0
+_H_ODOMETRY_GYRO = np.vstack([_H_ODOMETRY, _H_GYRO])  # both of one instant, fused in one update
 _H_POSE = np.zeros((3, STATE_DIM))  # an absolute fix from a floor code: x, y, yaw
 _H_POSE[0, X] = _H_POSE[1, Y] = _H_POSE[2, YAW] = 1.0
 
@@ -254,22 +255,50 @@ class PlanarEkf:
     def update_odometry(self, vx_m_s: float, vy_m_s: float, yaw_rate_rad_s: float) -> bool:
         """Fuse the body twist from the wheels, with slip detection when the accelerometer drives the
         prediction. False (and counted) if the gate rejected it."""
-        z = np.array([[vx_m_s], [vy_m_s], [yaw_rate_rad_s]])
-        innovation = z - _H_ODOMETRY @ self._kf.x
-        S = _H_ODOMETRY @ self._kf.P @ _H_ODOMETRY.T + self._r_odometry
-        if self._kf.accel is not None:
-            nis = (innovation.T @ np.linalg.solve(S, innovation)).item()
-            self._detect_slip(nis > self._slip_threshold or self._velocity_change_disagrees(vx_m_s, vy_m_s),
-                              innovation)
-        else:
-            # Without the accelerometer the wheels are the only measure of the velocity: nothing to
-            # check them against but the gate.
-            self._slip_since_s = None
-        R = self._r_odometry * self.params.slip_variance_factor if self.slipping else self._r_odometry
-        accepted = self._fuse(z, _H_ODOMETRY, R, self._odometry_threshold)
-        if not accepted:
-            self.rejected_odometry += 1
-        return accepted
+        accepted, _ = self.update_odometry_and_gyro((vx_m_s, vy_m_s, yaw_rate_rad_s), None)
+        return bool(accepted)
+
+    def update_odometry_and_gyro(self, odometry: tuple[float, float, float] | None,
+                                 gyro_rad_s: float | None) -> tuple[bool | None, bool | None]:
+        """Fuse the wheels' body twist (slip-checked) and a gyro reading of the same instant in one
+        update: each is gated on the prediction alone, the accepted ones are fused together (the same
+        estimate as fusing them one after the other, their noises being independent, at half the cost).
+        Returns (odometry accepted, gyro accepted), None for a measurement not given."""
+        parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        odometry_ok: bool | None = None
+        gyro_ok: bool | None = None
+        if odometry is not None:
+            z = np.array(odometry, dtype=np.float64).reshape(3, 1)
+            innovation = z - _H_ODOMETRY @ self._kf.x
+            S = _H_ODOMETRY @ self._kf.P @ _H_ODOMETRY.T + self._r_odometry
+            if self._kf.accel is not None:
+                nis = (innovation.T @ np.linalg.solve(S, innovation)).item()
+                self._detect_slip(nis > self._slip_threshold
+                                  or self._velocity_change_disagrees(odometry[0], odometry[1]), innovation)
+            else:
+                # Without the accelerometer the wheels are the only measure of the velocity: nothing to
+                # check them against but the gate.
+                self._slip_since_s = None
+            R = self._r_odometry * self.params.slip_variance_factor if self.slipping else self._r_odometry
+            odometry_ok = self._passes_gate(z, _H_ODOMETRY, R, self._odometry_threshold)
+            if odometry_ok:
+                parts.append((z, _H_ODOMETRY, R))
+            else:
+                self.rejected_odometry += 1
+        if gyro_rad_s is not None:
+            z = np.array([[gyro_rad_s]])
+            gyro_ok = self._passes_gate(z, _H_GYRO, self._r_gyro, self._gyro_threshold)
+            if gyro_ok:
+                parts.append((z, _H_GYRO, self._r_gyro))
+            else:
+                self.rejected_gyro += 1
+        if len(parts) == 1:
+            self._update(*parts[0])
+        elif parts:
+            R = np.zeros((4, 4))
+            R[:3, :3], R[3:, 3:] = parts[0][2], parts[1][2]
+            self._update(np.vstack([parts[0][0], parts[1][0]]), _H_ODOMETRY_GYRO, R)
+        return odometry_ok, gyro_ok
 
     def _velocity_change_disagrees(self, vx_m_s: float, vy_m_s: float) -> bool:
         """The odometry's velocity changed over the slip window by more than the accelerometer says."""
@@ -307,11 +336,8 @@ class PlanarEkf:
 
     def update_gyro(self, yaw_rate_rad_s: float) -> bool:
         """Fuse a gyro reading, modelled as the yaw rate plus the bias. False if gated out."""
-        z = np.array([[yaw_rate_rad_s]])
-        accepted = self._fuse(z, _H_GYRO, self._r_gyro, self._gyro_threshold)
-        if not accepted:
-            self.rejected_gyro += 1
-        return accepted
+        _, accepted = self.update_odometry_and_gyro(None, yaw_rate_rad_s)
+        return bool(accepted)
 
     def update_marker_fix(self, x_m: float, y_m: float, yaw_rad: float) -> bool:
         """Fuse an absolute pose from a floor code. False (and counted) if the gate rejected it."""
@@ -338,17 +364,23 @@ class PlanarEkf:
         self._marker_rejections_in_a_row = 0
         return self._fuse(z, _H_POSE, self._r_pose, self._pose_threshold)
 
-    def _fuse(self, z: np.ndarray, H: np.ndarray, R: np.ndarray, threshold: float) -> bool:
+    def _passes_gate(self, z: np.ndarray, H: np.ndarray, R: np.ndarray, threshold: float) -> bool:
         # Angles come in unwrapped near the estimate (update_marker_fix): the innovation is plain.
         innovation = z - H @ self._kf.x
         S = H @ self._kf.P @ H.T + R
-        if (innovation.T @ np.linalg.solve(S, innovation)).item() > threshold:
+        return bool((innovation.T @ np.linalg.solve(S, innovation)).item() <= threshold)
+
+    def _fuse(self, z: np.ndarray, H: np.ndarray, R: np.ndarray, threshold: float) -> bool:
+        if not self._passes_gate(z, H, R, threshold):
             return False
+        self._update(z, H, R)
+        return True
+
+    def _update(self, z: np.ndarray, H: np.ndarray, R: np.ndarray) -> None:
         self._kf.update(z, HJacobian=lambda _x: H, Hx=lambda x: H @ x, R=R)
         self._kf.x[YAW, 0] = wrap_angle_rad(float(self._kf.x[YAW, 0]))
         limit = self.params.accel_bias_limit_m_s2
         self._kf.x[ACCEL_BIAS_X:, 0] = np.clip(self._kf.x[ACCEL_BIAS_X:, 0], -limit, limit)
-        return True
 
     @property
     def x_m(self) -> float:
@@ -384,5 +416,9 @@ class PlanarEkf:
     @property
     def position_std_m(self) -> float:
         """Standard deviation along the worst horizontal direction."""
-        block = self._kf.P[:2, :2]
-        return math.sqrt(max(float(np.linalg.eigvalsh(0.5 * (block + block.T))[-1]), 0.0))
+        # The larger eigenvalue of the symmetric 2 x 2 block, in closed form (eigvalsh cost 10x more, at
+        # every wheel-loop cycle).
+        P = self._kf.P
+        a, d, b = float(P[X, X]), float(P[Y, Y]), 0.5 * float(P[X, Y] + P[Y, X])
+        largest = 0.5 * (a + d) + math.hypot(0.5 * (a - d), b)
+        return math.sqrt(max(largest, 0.0))

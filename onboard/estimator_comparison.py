@@ -41,10 +41,7 @@ class EstimatorComparison:
         self.odometry_only.step(dt_s, *self._last_twist)  # the newest twist holds until the next
         for ekf, accel in ((self.ekf_odometry_gyro, None), (self.ekf_odometry_imu, accel_body_m_s2)):
             ekf.predict(dt_s, accel)
-            if odometry is not None:
-                ekf.update_odometry(*odometry)
-            if gyro_rad_s is not None:
-                ekf.update_gyro(gyro_rad_s)
+            ekf.update_odometry_and_gyro(odometry, gyro_rad_s)
 
     def poses(self) -> dict[str, tuple[float, float, float]]:
         d, g, i = self.odometry_only, self.ekf_odometry_gyro, self.ekf_odometry_imu

@@ -1,28 +1,44 @@
 """Holonomic route follower: drives a Mecanum vehicle along a polyline of nodes and stops on the last.
 
-The command is a translation along the path plus a correction toward it, so the vehicle need not turn
-to follow the path; the heading is controlled on its own, toward the final node's orientation.
+Control law (not pure pursuit: a Mecanum vehicle need not steer toward a carrot). At each call the pose
+is projected on the path (arc length s, signed cross-track error e, left positive), and the world-frame
+velocity command is
+
+    v = v_s(s) t(s + v_s T) - k_e e n,        k_e = cross_track_gain (2/s), |v| <= speed cap
+
+a feed-forward along the (rounded) path tangent t at the speed of a jerk-limited progress profile v_s,
+plus proportional feedback along the path normal n. The lateral error then decays as de/dt = -k_e e
+(time constant 0.5 s) behind the motion layer's lag; on a straight the tangent term adds no lateral
+speed, so the error there is set by what disturbs the vehicle (slip, the estimate's noise), not by the
+law. The heading is controlled on its own, toward the final node's orientation (P law, yaw rate
+heading_gain * error, on the heading predicted one motion-layer lag on), so the vehicle need not turn
+to follow the path. The command is rotated into the body frame at the heading the vehicle will have
+when the motion layer has caught up.
 
 Speed along the path: the envelope min(v_max, speed limit, sqrt(2 stop_decel remaining)) is realised
 as a jerk-limited, time-optimal progress profile (ruckig, position interface), replanned at every call
 from the measured progress, that enters each rounded corner at its speed. Fed the raw envelope, the
 jerk-limited motion layer (`onboard.motion.TwistProfile`) overshot the goal by 0.1-0.3 m on legs up to
 2 m. The profile stays under the envelope: braking at no more than stop_decel keeps v <= sqrt(2 a d).
+A time-optimal plan into a corner runs on its limits, so a vehicle a centimetre ahead of it can no
+longer make the corner's speed by the plan: it then brakes to that speed at once (velocity interface).
 
 The motion layer trails its target by about dt + a / (2 j) (0.3 s for the MX-1). Speed, path direction
 and heading are therefore taken that far ahead, so the vehicle behind it stays on the path.
 
 Corners are rounded by taking the path direction as the chord over one lookahead length centred on the
-projected point; the speed through each rounding holds its lateral acceleration to stop_decel.
+projected point; the speed through each rounding holds its lateral acceleration to stop_decel. A 90
+degree corner is driven at sqrt(stop_decel L/2) = 0.28 m/s and cut by up to (sqrt 2 - 1) L/2 / sqrt 2 =
+6 cm on the inside (4-5 cm measured in the SIL, bench/route_tracking.py); `passed_waypoint` tells when
+the vehicle is abreast of a node, for the order executor's node traversal.
 """
-
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
 
 import numpy as np
-from ruckig import InputParameter, Result, Ruckig, RuckigError, Trajectory
+from ruckig import ControlInterface, InputParameter, Result, Ruckig, RuckigError, Trajectory
 
 from interfaces.rates import RATES
 from interfaces.vehicle import MotionLimits
@@ -75,6 +91,13 @@ class _ProgressProfile:
         self._input.max_acceleration = [limits.max_accel_m_s2]
         self._input.min_acceleration = [-stop_decel_m_s2]
         self._input.max_jerk = [limits.max_jerk_m_s3]
+        self._speed_input = InputParameter(1)
+        self._speed_input.control_interface = ControlInterface.Velocity
+        self._speed_input.current_position = [0.0]  # unused: only the speed is planned
+        self._speed_input.max_acceleration = [limits.max_accel_m_s2]
+        self._speed_input.min_acceleration = [-stop_decel_m_s2]
+        self._speed_input.max_jerk = [limits.max_jerk_m_s3]
+        self._speed_input.max_velocity = [limits.max_speed_m_s]  # ruckig checks the target against it
         self.errors = 0
         self.reset()
 
@@ -102,6 +125,20 @@ class _ProgressProfile:
             return None
         return trajectory if result in (Result.Working, Result.Finished) else None
 
+    def plan_speed(self, target_speed_m_s: float) -> Trajectory | None:
+        """Time-optimal trajectory from the present state to the speed target_speed_m_s (velocity
+        interface: wherever that happens); None on error."""
+        inp = self._speed_input
+        inp.current_velocity = [self.speed_m_s]
+        inp.current_acceleration = [self.accel_m_s2]
+        inp.target_velocity = [target_speed_m_s]
+        trajectory = Trajectory(1)
+        try:
+            result = self._otg.calculate(inp, trajectory)
+        except RuckigError:
+            return None
+        return trajectory if result in (Result.Working, Result.Finished) else None
+
     def advance(self, trajectory: Trajectory) -> None:
         _, velocity, acceleration = trajectory.at_time(min(self._dt_s, trajectory.duration))
         self.speed_m_s, self.accel_m_s2 = float(velocity[0]), float(acceleration[0])
@@ -111,6 +148,7 @@ class _ProgressProfile:
 
 class RouteFollower:
     _goal: Waypoint | None
+    _waypoint_points: list[int]  # the path point each waypoint of `set_path` became (close ones merge)
     _target_heading_rad: float | None
 
     def __init__(
@@ -140,11 +178,14 @@ class RouteFollower:
         if not waypoints:
             raise ValueError("a path needs at least one waypoint")
         points: list[tuple[float, float]] = []
+        waypoint_points: list[int] = []
         for w in waypoints:
             if not (math.isfinite(w.x_m) and math.isfinite(w.y_m)):
                 raise ValueError(f"waypoint not finite: {w}")
             if not points or math.dist(points[-1], (w.x_m, w.y_m)) > _MIN_SEGMENT_M:
                 points.append((w.x_m, w.y_m))
+            waypoint_points.append(len(points) - 1)
+        self._waypoint_points = waypoint_points
         if not self.active:
             self._profile.reset()
         self._goal = waypoints[-1]
@@ -164,6 +205,7 @@ class RouteFollower:
         self._goal = None
         self._target_heading_rad = None
         self._points = np.zeros((0, 2))
+        self._waypoint_points = []
         self._segment_index = 0
         self._cross_track_m = 0.0
         self._remaining_m = 0.0
@@ -211,6 +253,7 @@ class RouteFollower:
             self._target_heading_rad = wrap_angle_rad(yaw_rad)
         if len(self._points) == 1:
             self._points = np.vstack([[x_m, y_m], self._points])
+            self._waypoint_points = [1]
             if math.dist(self._points[0], self._points[1]) <= _MIN_SEGMENT_M:
                 self._points[0, 0] -= 2 * _MIN_SEGMENT_M  # already there: a tiny segment ending on it
             self._build_geometry()
@@ -264,10 +307,10 @@ class RouteFollower:
         """Signed speed along the path (negative: back toward a goal already passed).
 
         The profile aims at the start of the next rounding zone, to enter it at the zone's speed, and
-        otherwise at rest on the goal. A zone is only aimed at when the plan runs forward all the way:
-        from too close ruckig would reach the exact entry speed by backing up for a run-up or by
-        passing the entry and coming back. Then the goal is aimed at, with the speed limited to the
-        braking curve into each zone ahead.
+        otherwise at rest on the goal. A zone is only aimed at when the plan runs forward all the way.
+        Too fast for it (ruckig would pass the entry and come back), the profile brakes to the zone's
+        speed at once. Too close and too slow (ruckig would back up for a run-up), the goal is aimed
+        at, with the speed limited to the braking curve into each zone ahead.
         """
         goal_cap_m_s = cap_m_s
         zone_target: tuple[float, float] | None = None
@@ -285,8 +328,14 @@ class RouteFollower:
             trajectory = self._profile.plan(s_m, zone_target[0], zone_target[1], cap_m_s)
             if trajectory is not None:
                 extent = trajectory.position_extrema[0]
-                if extent.min < s_m - 1e-6 or extent.max > zone_target[0] + 1e-6:
-                    trajectory = None
+                if extent.max > zone_target[0] + 1e-6:
+                    # Too fast to enter at the zone's speed (a time-optimal plan runs on its limits, so
+                    # a vehicle a centimetre ahead of it already is): brake to that speed now, at
+                    # stop_decel. Capping the goal plan by the braking curve instead let the profile
+                    # keep accelerating until the cap came down on it, and it entered at twice the speed.
+                    trajectory = self._profile.plan_speed(min(zone_target[1], cap_m_s))
+                elif extent.min < s_m - 1e-6:
+                    trajectory = None  # too slow, too close: it would back up for a run-up
         if trajectory is None:
             trajectory = self._profile.plan(s_m, self._total_m, 0.0, goal_cap_m_s)
         if trajectory is not None:
@@ -384,6 +433,19 @@ class RouteFollower:
     @property
     def segment_index(self) -> int:
         return self._segment_index
+
+    def passed_waypoint(self, index: int) -> bool:
+        """Whether the vehicle had come abreast of waypoints[index] (of the last `set_path`) at the last
+        command: the segment it follows starts there or later. The segment changes where the next one is
+        as close as the present one, which is at the node on a straight and on the bisector of a rounded
+        corner: where the vehicle passes closest to that waypoint. The last one counts once nothing of
+        the path remains."""
+        if not self._active or len(self._points) < 2 or not 0 <= index < len(self._waypoint_points):
+            return False  # (a single waypoint's path begins at the pose of the first command)
+        point = self._waypoint_points[index]
+        if point >= len(self._points) - 1:
+            return self._remaining_m <= 0.0
+        return self._segment_index >= point
 
     @property
     def active(self) -> bool:

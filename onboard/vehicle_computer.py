@@ -29,6 +29,8 @@ from interfaces.vda5050 import (
     Error,
     ErrorLevel,
     ErrorReference,
+    InfoLevel,
+    Information,
     InstantActions,
     Load,
     Node,
@@ -53,14 +55,16 @@ from onboard.marker_check import MarkerCheck
 from onboard.motion import TwistProfile
 from onboard.order_executor import OrderExecutor, within_deviation
 from onboard.pid import PidGains, WheelPidBank
-from onboard.protective_field import FieldLatch, FieldState, ProtectiveField
+from onboard.protective_field import FieldLatch, FieldState, FieldVerdict, ProtectiveField
 from onboard.route_follower import FollowerParams, RouteFollower, Waypoint
 from onboard.sensor_frames import SensorFrames
 from onboard.static_map import StaticMap
-from onboard.supervisor import Health, Mode, Supervisor
-from onboard.timing import GroupTimer
+from onboard.supervisor import Health, Mode, Reaction, Supervisor
+from onboard.timing import GroupTimer, rate_group_information
+from onboard.watchdogs import localization_score
 
 ONBOARD_GROUPS = tuple(g for g in rates.RATE_GROUPS if g.owner == "onboard")
+ESTIMATOR_INFO_TYPE = "estimatorHealth"  # state.information: the EKF's gate and slip counters
 DRIVING_SPEED_M_S = 0.02  # above this the state reports driving
 # A moving vehicle's scans change; identical scans this many times in a row mean a stuck scanner. (At
 # standstill the range noise changes them too, but a noise-free simulated scanner would not.)
@@ -181,8 +185,11 @@ class OnboardComputer:
             self._odometry = self.kinematics.forward(measured)
             self._last_tpdo_counts = counts
         self.supervisor.update(now_us, self._health(now_us), self.executor.active)
+        self._apply_reaction(now_us)
         dt_s = rates.RATES["wheel_loop"].period_us / 1e6
-        if self.master.operational and self.supervisor.mode is not Mode.FAULT:
+        # In FAULT too: a controlled stop brakes the wheels along the motion layer's setpoints until the
+        # quick stop takes over at standstill.
+        if self.master.operational and not self.master.quick_stop_requested:
             feedforward = (self.config.wheel_inertia_ff_kg_m2 * self._wheel_accel_setpoints
                            + self._rolling_feedforward_nm(now_us))
             torques = self.wheel_pid.update(self._wheel_setpoints, measured, dt_s, feedforward)
@@ -190,6 +197,17 @@ class OnboardComputer:
             self.wheel_pid.reset()
             torques = np.zeros(4)
         self.master.send_cycle(torques)
+
+    def _apply_reaction(self, now_us: int) -> None:
+        """The supervisor's reaction on the drives: a resume that cleared a drive fault enables them again;
+        QUICK_STOP stops them at once through CiA 402, FAULT once the motion layer has brought the
+        vehicle to a standstill (the brakes then hold it)."""
+        if self.supervisor.take_drive_reset():
+            self.master.recover(now_us)  # refused: the fault stays, and the supervisor latches it again
+        reaction = self.supervisor.reaction
+        standing = self.profile.current == (0.0, 0.0, 0.0)
+        wanted = reaction is Reaction.QUICK_STOP or (reaction is Reaction.FAULT and standing)
+        self.master.request_quick_stop(wanted, now_us)
 
     @property
     def wheel_setpoints_rad_s(self) -> tuple[float, float, float, float]:
@@ -227,11 +245,8 @@ class OnboardComputer:
             self._accel = None
         self.ekf.predict(dt_s, self._accel)
         odometry = self._odometry
-        if odometry is not None:
-            self.ekf.update_odometry(*odometry)
-            self._odometry = None
-        if gyro is not None:
-            self.ekf.update_gyro(gyro)
+        self._odometry = None
+        self.ekf.update_odometry_and_gyro(odometry, gyro)
         if self.comparison is not None:
             self.comparison.step(dt_s, odometry, gyro, self._accel)
         reading = self.sensors.latest_marker
@@ -281,17 +296,28 @@ class OnboardComputer:
 
     def _traverse_reached_nodes(self, x: float, y: float, yaw: float, speed: float, now_us: int) -> None:
         """Nodes count as traversed within their deviation range (§6.10.2); the stop node also needs the
-        vehicle at rest. A node the follower has left behind outside its range is traversed too, and
-        counted, so a corner cut wider than the range cannot stall the order."""
+        vehicle at rest. A node driven through counts where the vehicle passes it, not where it enters the
+        range: at the range's edge the estimate's error alone would put the true pose outside it about
+        half the time. Passing is the closest approach: the follower's path turns onto the next lane (on
+        the bisector of a rounded corner), or the vehicle no longer moves toward the node (it stands, or
+        a path planned anew after a stop begins beyond it). A node the follower has left behind outside
+        its range is traversed too, and counted, so a corner cut wider than the range cannot stall the
+        order."""
         ex = self.executor
+        vx, vy, _ = self.ekf.velocity_body
+        c, s = math.cos(yaw), math.sin(yaw)
+        vx_world, vy_world = c * vx - s * vy, s * vx + c * vy
         while (node := ex.next_node()) is not None:
             is_stop = bool(self._route_nodes) and node is self._route_nodes[-1]
-            reached = within_deviation(node, x, y, yaw) and (not is_stop or speed < 0.05)
-            passed = False
-            if not reached and not is_stop and node in self._route_nodes:
-                passed = self.follower.segment_index > self._route_nodes.index(node)
-                if passed:
-                    self.nav.nodes_passed_outside_deviation += 1
+            on_leg = not is_stop and node in self._route_nodes
+            # Waypoint 0 of the leg's path is where the vehicle stood when it was planned.
+            passed = on_leg and self.follower.passed_waypoint(self._route_nodes.index(node) + 1)
+            within = within_deviation(node, x, y, yaw)
+            p = node.node_position
+            approaching = p is not None and speed >= 0.05 and (p.x - x) * vx_world + (p.y - y) * vy_world > 0.0
+            reached = within and (speed < 0.05 if is_stop else passed or not approaching)
+            if passed and not within:
+                self.nav.nodes_passed_outside_deviation += 1
             if not (reached or passed):
                 return
             ex.traverse(node, now_us)
@@ -299,13 +325,18 @@ class OnboardComputer:
             self._distance_since_node_m = 0.0
 
     def motion(self, now_us: int) -> None:
-        """Safety fields -> ruckig jerk-limited twist (or a protective stop) -> saturated inverse
-        kinematics -> wheel speed setpoints."""
-        if self.supervisor.may_drive:
-            if self._protective_stop(now_us):
+        """Safety fields and the supervisor's reaction -> ruckig jerk-limited twist (or a stop at the stop
+        deceleration) -> saturated inverse kinematics -> wheel speed setpoints."""
+        sup = self.supervisor
+        if sup.may_drive:
+            # The fields are watched during a STOP too, so that their restart delay runs while it waits.
+            if self._protective_stop(now_us) or sup.reaction >= Reaction.STOP:
                 twist = self.profile.brake(self.spec.safety.stop_decel_m_s2, self._stop_yaw_decel_rad_s2)
             else:
                 twist = self.profile.step()
+        elif sup.reaction is Reaction.FAULT and not sup.estop_pressed:
+            # A controlled stop; at standstill the drives' quick stop holds the vehicle (_apply_reaction).
+            twist = self.profile.brake(self.spec.safety.stop_decel_m_s2, self._stop_yaw_decel_rad_s2)
         else:
             self.profile.stop_immediately()
             twist = (0.0, 0.0, 0.0)
@@ -317,14 +348,20 @@ class OnboardComputer:
 
     def _protective_stop(self, now_us: int) -> bool:
         """Apply the scanner's fields to the motion below anything the navigation asks: the warning
-        field caps the speed, the protective field stops the vehicle until it has stayed clear."""
-        scan = self.sensors.scanner.latest_scan
-        if scan is None or not scan.usable:
-            return self.field_latch.stopping  # the supervisor faults a scanner that cannot vouch for its field
+        field (and a SLOW watchdog) caps the speed, the protective field stops the vehicle until it has
+        stayed clear. A scanner that cannot vouch for its field (silent, covered, stuck) counts as a
+        violated protective field, as a safety scanner switches its outputs off: the restart delay runs
+        from when it vouches again."""
+        scanner = self.sensors.scanner
+        scan = scanner.latest_scan
+        if scan is None or not scan.usable or not scanner.fresh(now_us) or self.supervisor.field_blind:
+            self.field_latch.update(FieldVerdict(FieldState.PROTECTIVE, 0.0, None), now_us)
+            return True
         pose = (self.ekf.x_m, self.ekf.y_m, self.ekf.yaw_rad)
         verdict = self.field.evaluate(scan.ranges_m, self.profile.current, self.profile.target, pose)
         self.field_latch.update(verdict, now_us)
         cap = verdict.speed_limit_m_s if verdict.state is FieldState.WARNING else math.inf
+        cap = min(cap, self.supervisor.speed_cap_m_s)
         self.profile.set_speed_cap(cap)
         # Down to the warning speed at the stop deceleration: the comfort ramp would take a metre.
         vx, vy, _ = self.profile.current
@@ -375,6 +412,7 @@ class OnboardComputer:
                     px, py, ptheta = float(params["x"]), float(params["y"]), float(params["theta"])
                     self.ekf.reset(px, py, ptheta)
                     self.executor.reset_position(str(params.get("lastNodeId", "")))
+                    self.supervisor.position_reset()
                 except (KeyError, TypeError, ValueError):
                     state.action_status = ActionStatus.FAILED
                     state.result_description = "initPosition needs numeric x, y and theta"
@@ -423,8 +461,9 @@ class OnboardComputer:
 
     def _position(self) -> AgvPosition:
         std = self.ekf.position_std_m
-        return AgvPosition(self.ekf.x_m, self.ekf.y_m, self.ekf.yaw_rad, self.config.map_id, True,
-                           localization_score=max(0.0, min(1.0, 1.0 - std / 0.5)), deviation_range=3.0 * std)
+        return AgvPosition(self.ekf.x_m, self.ekf.y_m, self.ekf.yaw_rad, self.config.map_id,
+                           self.supervisor.position_initialized, localization_score=localization_score(std),
+                           deviation_range=3.0 * std)
 
     def _velocity(self) -> Velocity:
         vx, vy, wz = self.ekf.velocity_body
@@ -449,7 +488,30 @@ class OnboardComputer:
             safety_state=SafetyState(self.supervisor.e_stop_field(), self.field_latch.stopping),
             agv_position=self._position(), velocity=self._velocity(), loads=self._loads(), paused=False,
             distance_since_last_node=round(self._distance_since_node_m, 3),
+            # The rate groups' timing and the estimator's counters, in the first state of every 10 s
+            # (decision 33).
+            information=self._information(),
         )
+
+    def _information(self) -> list[Information] | None:
+        timing = rate_group_information(self.timers.values(), self.clock.now_us(), self._last_state_us)
+        return None if timing is None else [*timing, self._estimator_information()]
+
+    def _estimator_information(self) -> Information:
+        """The EKF's gate and slip counters (issue 4: rejected measurements in telemetry)."""
+        e = self.ekf
+        refs = {
+            "positionStdM": round(e.position_std_m, 4), "rejectedOdometry": e.rejected_odometry,
+            "rejectedGyro": e.rejected_gyro, "fusedMarkerFixes": e.fused_marker,
+            "rejectedMarkerFixes": e.rejected_marker, "markerRecoveries": e.marker_recoveries,
+            "slipping": e.slipping, "slipEvents": e.slip_events, "slipTimeS": round(e.slip_time_s, 2),
+            "slipResets": e.slip_resets,
+        }
+        description = (f"EKF: position std {refs['positionStdM']} m; gated out: odometry {e.rejected_odometry}, "
+                       f"gyro {e.rejected_gyro}, floor codes {e.rejected_marker} ({e.fused_marker} fused); "
+                       f"wheel slip {e.slip_events} times, {refs['slipTimeS']} s")
+        return Information(ESTIMATOR_INFO_TYPE, InfoLevel.INFO, description,
+                           [ErrorReference(key, str(value)) for key, value in refs.items()])
 
     def _loads(self) -> list[Load]:
         """What the lift's load cell says the vehicle carries (VDA 5050: an empty list is unloaded)."""
@@ -462,7 +524,9 @@ class OnboardComputer:
         scanner = self.sensors.scanner
         scan = scanner.latest_scan
         vx, vy, _ = self.ekf.velocity_body
-        moving = math.hypot(vx, vy) > SCAN_CHANGES_ABOVE_M_S
+        ekf, ex = self.ekf, self.executor
+        # The base is done and the horizon waits for its release: the vehicle stands at the decision point.
+        awaiting = (ex.order_id, ex.order_update_id) if ex.nodes and ex.next_node() is None else None
         return Health(
             drives_operational=self.master.operational,
             drive_faults=tuple((f.kind, f.node_id, f.description) for f in self.master.stats.faults),
@@ -471,8 +535,17 @@ class OnboardComputer:
             estop_pressed=bool(estop.values.get("pressed", 0)),
             scanner_fresh=scanner.fresh(now_us),
             scanner_usable=scan is None or scan.usable,
-            scanner_frozen=moving and scanner.frozen_in_a_row >= FROZEN_SCANS_LIMIT,
+            scanner_repeats=scanner.frozen_in_a_row,
+            moving=math.hypot(vx, vy) > SCAN_CHANGES_ABOVE_M_S,
             lift_fresh=self.lift is None or self.lift.fresh(now_us),
+            drives_recoverable=self.master.recovery_refusal(now_us) is None,
+            navigation_cycles=self.timers["navigation"].count,
+            motion_cycles=self.timers["motion"].count,
+            estimation_cycles=self.timers["estimation"].count,
+            rejected_innovations=ekf.rejected_odometry + ekf.rejected_gyro,
+            position_std_m=ekf.position_std_m,
+            position_fixes=ekf.fused_marker,
+            awaiting_update=awaiting,
         )
 
     def timing_summary(self) -> dict[str, Any]:

@@ -61,6 +61,24 @@ def _fault_and_requeue(error: str) -> Check:
     return check
 
 
+def _stop_and_recover(error: str) -> Check:
+    """A watchdog's STOP: a WARNING (the vehicle keeps its order, nothing is requeued), the scanner's
+    protective stop held, and the vehicle moving again once the fault is over (the restart delay)."""
+    def check(run: Run) -> bool:
+        onboard = [e for e in run.events if e.source == "onboard" and e.agv == "agv1"]
+        raised = next((e.t_s for e in onboard if e.event == "error+" and error in e.detail and "WARNING" in e.detail),
+                      None)
+        ended = next((e.t_s for e in run.events if e.source == "fault" and e.event == "end"), None)
+        if raised is None or ended is None:
+            return False
+        stopped = any(e.event == "field" and "protective stop" in e.detail and e.t_s >= raised for e in onboard)
+        cleared = any(e.event == "error-" and error in e.detail and e.t_s >= ended for e in onboard)
+        moving = any(e.event == "field" and "moving again" in e.detail and e.t_s > ended for e in onboard)
+        return (stopped and cleared and moving and not _onboard(run, "mode", "FAULT")
+                and not any(e.source == "fleet" and "requeued" in e.detail for e in run.events))
+    return check
+
+
 def _bus(key: str, counted: str) -> Check:
     """The bus model did it, and the vehicle noticed (its loss counters grew) or did not need to."""
     def check(run: Run) -> bool:
@@ -110,8 +128,8 @@ EXPECTED: dict[str, tuple[float, Check]] = {  # fault -> (when to stop, seconds 
     "imu_bias_step": (20.0, _bias_followed),
     "encoder_dropout": (3.5, _fault_and_requeue("driveFault")),
     "slippery_patch": (12.0, _slip),
-    "scanner_blinded": (6.0, _fault_and_requeue("scannerFault")),
-    "scanner_stuck": (2.0, _fault_and_requeue("scanner")),
+    "scanner_blinded": (6.0, _stop_and_recover("scannerFault")),
+    "scanner_stuck": (6.0, _stop_and_recover("laser scanner")),
     "marker_misread": (6.0, lambda run: _onboard(run, "error+", "floorMarkerRefused")),
     "battery_sag": (3.0, _voltage_sagged),
     "estop": (12.0, _estop_and_resume),

@@ -29,6 +29,7 @@ from interfaces.vda5050 import (
     validate,
 )
 from interfaces.zenoh_transport import free_loopback_endpoint, open_session
+from onboard.vehicle_computer import ONBOARD_GROUPS
 
 pytestmark = pytest.mark.slow
 
@@ -89,6 +90,31 @@ def test_smoke_run_completes_every_task_without_collision(smoke_run: dict[str, A
         assert agv["nodes_passed_outside_deviation"] == 0
         # one SYNC, four RPDOs, eight TPDOs per 5 ms cycle plus sensors and heartbeats
         assert 1800 < agv["can_frames_per_sim_s"] < 2300
+
+
+def test_states_carry_rate_group_timing_and_the_estimators_counters(smoke_run: dict[str, Any]) -> None:
+    """Every tenth second's first state has one information entry per onboard rate group and one with
+    the EKF's gate and slip counters, which count up as the run goes (issue 4: telemetry)."""
+    groups = {g.name for g in ONBOARD_GROUPS}
+    slip_events: list[int] = []
+    for key, payload in smoke_run["captured"]:
+        _, serial, topic = parse_topic_key(key)
+        if topic is not Topic.STATE or serial != "agv1":
+            continue
+        info = json.loads(payload).get("information")
+        if not info:
+            continue
+        timing = {r["referenceValue"] for i in info if i["infoType"] == "rateGroupTiming"
+                  for r in i["infoReferences"] if r["referenceKey"] == "rateGroup"}
+        assert timing == groups
+        (estimator,) = [i for i in info if i["infoType"] == "estimatorHealth"]
+        refs = {r["referenceKey"]: r["referenceValue"] for r in estimator["infoReferences"]}
+        assert {"rejectedOdometry", "rejectedGyro", "fusedMarkerFixes", "slipEvents", "positionStdM"} <= refs.keys()
+        slip_events.append(int(refs["slipEvents"]))
+    assert len(slip_events) >= 3  # a state with them every 10 s of the run
+    assert slip_events == sorted(slip_events)
+    ekf = smoke_run["bench"].rig("agv1").computer.ekf
+    assert slip_events[-1] <= ekf.slip_events
 
 
 def test_every_message_produced_validates_against_the_official_schemas(smoke_run: dict[str, Any]) -> None:

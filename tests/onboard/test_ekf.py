@@ -324,3 +324,31 @@ def test_the_accelerometer_bias_is_learned_from_the_wheels() -> None:
     state = ekf.state
     assert state[7] == pytest.approx(bias[0], abs=0.003) and state[8] == pytest.approx(bias[1], abs=0.003)
     assert ekf.slip_events == 0
+
+
+def test_odometry_and_gyro_in_one_update_equal_the_two_in_turn() -> None:
+    """Both measurement models are linear with independent noise: one stacked update is the same
+    estimate as two sequential ones (to rounding), and each is gated on its own."""
+    rng = np.random.default_rng(7)
+    one, two = PlanarEkf(PARAMS, vx_m_s=0.4), PlanarEkf(PARAMS, vx_m_s=0.4)
+    for _ in range(300):
+        accel = (float(rng.normal(0.0, 0.1)), float(rng.normal(0.0, 0.1)))
+        odometry = (0.4 + float(rng.normal(0.0, 0.005)), float(rng.normal(0.0, 0.005)), 0.1)
+        gyro = 0.1 + float(rng.normal(0.0, 0.003))
+        for ekf in (one, two):
+            ekf.predict(DT_S, accel)
+        assert one.update_odometry_and_gyro(odometry, gyro) == (True, True)
+        assert two.update_odometry(*odometry) and two.update_gyro(gyro)
+    np.testing.assert_allclose(one.state, two.state, rtol=0.0, atol=1e-6)
+    np.testing.assert_allclose(one.covariance, two.covariance, rtol=1e-6, atol=1e-12)
+    one.predict(DT_S, (0.0, 0.0))
+    assert one.update_odometry_and_gyro(None, 5.0) == (None, False)  # the outlier gyro alone is refused
+    assert one.rejected_gyro == 1 and one.rejected_odometry == 0
+
+
+def test_position_std_is_the_largest_eigenvalue_of_the_position_block() -> None:
+    ekf = PlanarEkf(PARAMS, vx_m_s=1.0, yaw_rate_rad_s=0.3)
+    for _ in range(500):
+        ekf.predict(DT_S)  # uncertainty grows, correlated between x and y as the heading turns
+    block = ekf.covariance[:2, :2]
+    assert ekf.position_std_m == pytest.approx(math.sqrt(np.linalg.eigvalsh(block)[-1]), rel=1e-9)

@@ -29,6 +29,7 @@ class Trace:
     cross_track_m: list[float] = field(default_factory=list)
     segments: list[int] = field(default_factory=list)
     remaining_m: list[float] = field(default_factory=list)
+    passed: list[bool] = field(default_factory=list)  # passed_waypoint(watch_waypoint) after each command
     arrived_s: float | None = None
 
     @property
@@ -46,6 +47,7 @@ def drive(
     pose: tuple[float, float, float],
     duration_s: float,
     speed_limit_m_s: float | None = None,
+    watch_waypoint: int = 0,
 ) -> Trace:
     x, y, yaw = pose
     twist = np.zeros(3)  # the vehicle's actual body twist
@@ -63,6 +65,7 @@ def drive(
         trace.cross_track_m.append(follower.cross_track_error_m)
         trace.segments.append(follower.segment_index)
         trace.remaining_m.append(follower.remaining_m)
+        trace.passed.append(follower.passed_waypoint(watch_waypoint))
         for _ in range(SUBSTEPS):
             twist += (command - twist) * blend
             h = NAV_DT_S / SUBSTEPS
@@ -240,11 +243,16 @@ def test_arrival_needs_position_speed_and_heading() -> None:
 # --- with the jerk-limited motion layer in the loop, as on the vehicle ---------------------------------
 
 
-def drive_with_motion(follower: RouteFollower, pose: tuple[float, float, float], duration_s: float) -> Trace:
-    """Follower at 20 Hz -> TwistProfile at 100 Hz (jerk-limited) -> the 50 ms lag -> pose."""
+def drive_with_motion(follower: RouteFollower, pose: tuple[float, float, float], duration_s: float,
+                      speed_scale: float = 1.0) -> Trace:
+    """Follower at 20 Hz -> TwistProfile at 100 Hz (jerk-limited) -> the 50 ms lag -> pose.
+
+    speed_scale: the vehicle translates that much faster than commanded (a wheel radius or speed loop
+    off by a few per cent), so it runs ahead of the follower's plan."""
     motion_dt_s = 0.01
     per_nav = round(NAV_DT_S / motion_dt_s)
-    profile = TwistProfile(LIMITS, motion_dt_s)
+    profile = TwistProfile(follower.limits, motion_dt_s)
+    scale = np.array([speed_scale, speed_scale, 1.0])
     x, y, yaw = pose
     twist = np.zeros(3)
     blend = 1.0 - math.exp(-0.001 / LAG_S)
@@ -263,7 +271,7 @@ def drive_with_motion(follower: RouteFollower, pose: tuple[float, float, float],
             trace.cross_track_m.append(follower.cross_track_error_m)
             trace.segments.append(follower.segment_index)
             trace.remaining_m.append(follower.remaining_m)
-        target = np.array(profile.step())
+        target = np.array(profile.step()) * scale
         for _ in range(10):
             twist += (target - twist) * blend
             c, s = math.cos(yaw), math.sin(yaw)
@@ -317,3 +325,67 @@ def test_turning_while_driving_behind_the_motion_layer() -> None:
     # The yaw rate is held to turning_accel_share * a / v while translating: the path is kept.
     assert max(abs(e) for e in trace.cross_track_m) < 0.08
     assert max(yaw for _, _, yaw in trace.poses) < math.pi / 2 + 0.05  # no heading overshoot
+
+
+# The MX-1's jerk limit since the vehicle file's retune (2 m/s³); fixed here for the same reason as LIMITS.
+MX1_LIMITS = MotionLimits(max_speed_m_s=1.0, max_yaw_rate_rad_s=1.0, max_accel_m_s2=0.5, max_yaw_accel_rad_s2=1.0,
+                          max_jerk_m_s3=2.0, max_yaw_jerk_rad_s3=2.0)
+
+
+@pytest.mark.parametrize("first_leg_m", [1.5, 2.25, 4.0])
+def test_a_vehicle_ahead_of_its_plan_still_enters_the_corner_at_its_speed(first_leg_m: float) -> None:
+    # 3 % fast: the SIL vehicle ran a centimetre ahead of the time-optimal plan into the corner at E0 of
+    # warehouse A, which then stopped working; capped by the braking curve instead, the profile kept
+    # accelerating and entered at 0.56 m/s (0.61 m/s here), swinging 15 cm (22 cm here) out of the corner.
+    follower = RouteFollower(MX1_LIMITS)
+    follower.set_path([Waypoint(0.0, 0.0, None), Waypoint(first_leg_m, 0.0, None), Waypoint(first_leg_m, 3.0, None)])
+    trace = drive_with_motion(follower, (0.0, 0.0, 0.0), 30.0, speed_scale=1.03)
+    assert trace.arrived_s is not None
+    poses = np.array(trace.poses)
+    in_zone = (poses[:, 0] > first_leg_m - 0.2) & (np.hypot(poses[:, 0] - first_leg_m, poses[:, 1]) < 0.2)
+    zone_speed_m_s = math.sqrt(FollowerParams().stop_decel_m_s2 * FollowerParams().lookahead_m / 2.0)  # 90 deg
+    assert np.max(np.array(trace.speeds_m_s)[in_zone]) < 1.15 * zone_speed_m_s
+    assert max(abs(e) for e in trace.cross_track_m) < 0.05
+    assert follower.profile_errors == 0
+
+
+def test_a_waypoint_counts_as_passed_at_the_closest_approach() -> None:
+    follower = RouteFollower(LIMITS)
+    assert not follower.passed_waypoint(0)  # no path
+    follower.set_path(L_PATH)
+    trace = drive(follower, (0.0, 0.0, 0.0), 40.0, watch_waypoint=1)
+    assert trace.arrived_s is not None and any(trace.passed)
+    k = trace.passed.index(True)  # the first step that counts the corner as passed
+    assert all(trace.passed[k:])
+    poses = np.array(trace.poses)
+    to_corner_m = np.hypot(poses[:, 0] - 4.0, poses[:, 1])
+    closest = int(np.argmin(to_corner_m))
+    # The step at which it flips is the one nearest the corner (the rounding is symmetric about it).
+    assert abs(k - closest) <= 1
+    assert to_corner_m[k] < to_corner_m[closest] + 0.02
+    assert to_corner_m[k] < 0.1  # far inside the 0.3 m range an order gives a node driven through
+
+
+def test_passed_waypoint_follows_the_waypoints_of_set_path() -> None:
+    follower = RouteFollower(LIMITS)
+    # The start and a duplicate of it merge into one path point; the indices stay those of the list given.
+    follower.set_path([Waypoint(0.0, 0.0, None), Waypoint(0.0, 0.0, None), Waypoint(2.0, 0.0, None),
+                       Waypoint(4.0, 0.0, None)])
+    follower.command(1.0, 0.0, 0.0)
+    assert follower.passed_waypoint(0) and follower.passed_waypoint(1)
+    assert not follower.passed_waypoint(2) and not follower.passed_waypoint(3)
+    follower.command(2.01, 0.05, 0.0)
+    assert follower.passed_waypoint(2) and not follower.passed_waypoint(3)
+    follower.command(4.02, 0.0, 0.0)  # past the goal: nothing of the path remains
+    assert follower.passed_waypoint(3)
+    assert not follower.passed_waypoint(4) and not follower.passed_waypoint(-1)
+
+
+def test_a_single_waypoint_is_passed_only_on_arrival() -> None:
+    follower = RouteFollower(LIMITS)
+    follower.set_path([Waypoint(1.0, 0.0, None)])
+    assert not follower.passed_waypoint(0)  # its path starts at the first command's pose
+    follower.command(0.0, 0.0, 0.0)
+    assert not follower.passed_waypoint(0)
+    follower.command(1.0, 0.0, 0.0)
+    assert follower.passed_waypoint(0)

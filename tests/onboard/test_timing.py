@@ -1,4 +1,5 @@
-"""GroupTimer: execution-time counts, overruns of the group's deadline and the summary statistics."""
+"""GroupTimer: execution time and overruns, the period on the scheduled and the wall clock, the bounded
+histogram behind the statistics, and the VDA 5050 information entry."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import pytest
 
 from interfaces.rates import RATES, RateGroup
 from onboard import timing
-from onboard.timing import GroupTimer
+from onboard.timing import GroupTimer, LogHistogram, information_due
 
 
 class FakePerfCounter:
@@ -54,15 +55,108 @@ def test_counts_overruns_and_percentiles(clock: FakePerfCounter) -> None:
     assert timer.count == 10
     assert timer.overruns == 2  # 501 and 900; exactly the deadline is not an overrun
     assert timer.total_s == pytest.approx(sum(durations_us) / 1e6)
+    assert (timer.last_now_us, timer.last_elapsed_ns) == (9000, 70_000)
     s = timer.summary()
-    assert s == {
+    execution = {k: v for k, v in s.items() if not k.startswith("period_")}
+    # Nearest rank: the 5th of 10 sorted samples (200 us) and the 10th (900 us), to the bucket's 0.4 %.
+    assert execution == {
         "rate_hz": 1000, "deadline_us": 500.0, "count": 10, "overruns": 2,
         "mean_us": round(float(np.mean(durations_us)), 2),
-        "p50_us": round(float(np.percentile(durations_us, 50)), 2),
-        "p99_us": round(float(np.percentile(durations_us, 99)), 2),
-        "max_us": 900.0,
+        "p50_us": pytest.approx(200.0, rel=0.004), "p99_us": 900.0, "max_us": 900.0,
     }
-    assert s["p50_us"] == 250.0 and 864.0 < s["p99_us"] < 900.0
+
+
+def test_scheduled_period_exact_in_lockstep_and_wall_period_from_perf_counter(clock: FakePerfCounter) -> None:
+    """The scheduled clock steps exactly by the period; the wall clock is what perf_counter says, so
+    its error shows every early and late start and a start past the deadline counts as late."""
+    group = RateGroup("test", 200, "onboard", 0.5)  # 5 ms period, 2.5 ms deadline
+    timer = GroupTimer(group)
+    wall_gaps_us = [5000, 4000, 6000, 7500, 7501, 12000, 5000]  # perf_counter between starts
+
+    def task(_now_us: int) -> None:
+        clock.ns += 100_000  # 100 us of execution
+
+    timer.run(task, 0)
+    for i, gap in enumerate(wall_gaps_us, start=1):
+        clock.ns += gap * 1000 - 100_000
+        timer.run(task, i * 5000)
+    scheduled = timer.summary()["period_scheduled_clock"]
+    assert scheduled == {"count": 7, "nominal_us": 5000.0, "late": 0, "error_p50_us": 0.0, "error_p99_us": 0.0,
+                         "error_min_us": 0.0, "error_max_us": 0.0}
+    wall = timer.summary()["period_wall_clock"]
+    errors_us = sorted(g - 5000 for g in wall_gaps_us)  # -1000, 0, 0, 1000, 2500, 2501, 7000
+    assert wall["count"] == 7 and wall["nominal_us"] == 5000.0
+    assert wall["late"] == 2  # 2501 and 7000 us late; exactly the deadline (2500) is not
+    assert wall["error_min_us"] == -1000.0 and wall["error_max_us"] == 7000.0
+    assert wall["error_p50_us"] == pytest.approx(errors_us[3], rel=0.004)
+    assert wall["error_p99_us"] == 7000.0
+
+
+def test_a_skipped_period_on_the_scheduled_clock_is_late(clock: FakePerfCounter) -> None:
+    timer = GroupTimer(RATES["wheel_loop"])  # 5 ms, deadline 2.5 ms
+    for now_us in (0, 5000, 15_000, 17_000):  # one period missed, then one early start
+        timer.run(lambda _t: None, now_us)
+    p = timer.summary()["period_scheduled_clock"]
+    assert (p["count"], p["late"], p["error_max_us"], p["error_min_us"]) == (3, 1, 5000.0, -3000.0)
+
+
+def test_histogram_percentiles_stay_within_the_bucket_width_over_a_long_run() -> None:
+    """120,000 samples (10 minutes at 200 Hz) in a fixed-size histogram: count, mean, min and max
+    exact; percentiles within 2**-8 of numpy's nearest-rank percentiles, for both signs."""
+    rng = np.random.default_rng(4)
+    samples = np.concatenate([rng.lognormal(11.5, 0.6, 119_000), rng.uniform(2e6, 9e6, 1000)]).astype(np.int64)
+    samples[::7] *= -1
+    h = LogHistogram()
+    for v in samples.tolist():
+        h.record(v)
+    assert (h.count, h.min, h.max, h.sum) == (samples.size, samples.min(), samples.max(), samples.sum())
+    assert len(h._counts) == 2 * timing._BUCKETS  # memory does not grow with the samples
+    for q in (0.1, 1, 10, 50, 90, 99, 99.9, 100):
+        exact = float(np.percentile(samples, q, method="inverted_cdf"))
+        assert h.percentile(q) == pytest.approx(exact, rel=2**-8, abs=1.0), q
+
+
+def test_histogram_is_exact_for_small_and_equal_values() -> None:
+    h = LogHistogram()
+    assert h.percentile(99) == 0.0 and h.mean == 0.0
+    for v in range(-255, 256):
+        h.record(v)
+    assert [h.percentile(q) for q in (0, 50, 100)] == [-255.0, 0.0, 255.0]
+    same = LogHistogram()
+    for _ in range(1000):
+        same.record(5_000_000)
+    assert same.percentile(50) == same.percentile(99) == 5_000_000.0
+    huge = LogHistogram()
+    huge.record(2**50)  # beyond the top bucket: counted there, max exact
+    assert huge.max == 2**50 and huge.percentile(100) == float(2**50)
+    with pytest.raises(ValueError):
+        h.percentile(101)
+
+
+def test_information_entry_carries_the_scheduled_clock_only_unless_asked(clock: FakePerfCounter) -> None:
+    timer = GroupTimer(RATES["wheel_loop"])
+    for i in range(5):
+        clock.ns += 200_000
+        timer.run(lambda _t: None, i * 5000)
+    info = timer.information()
+    assert (info.info_type, info.info_level) == ("rateGroupTiming", "INFO")
+    refs = {r.reference_key: r.reference_value for r in info.info_references}
+    assert refs == {"rateGroup": "wheel_loop", "rateHz": "200", "deadlineUs": "2500.0", "periods": "4",
+                    "nominalPeriodUs": "5000.0", "latePeriods": "0", "periodErrorP50Us": "0.0",
+                    "periodErrorP99Us": "0.0", "periodErrorMaxUs": "0.0"}
+    assert all(isinstance(v, str) for v in refs.values())  # the schema's referenceValue is a string
+    wall = {r.reference_key: r.reference_value for r in timer.information(wall_clock=True).info_references}
+    assert wall.keys() > refs.keys()
+    assert (wall["runs"], wall["overruns"], wall["wallPeriodErrorMaxUs"]) == ("5", "0", "-4800.0")
+
+
+def test_information_due_once_per_interval() -> None:
+    interval = timing.INFORMATION_INTERVAL_US
+    assert information_due(0, None)
+    assert not information_due(interval - 1, 0)
+    assert information_due(interval, interval - 1)
+    assert not information_due(interval + 1_000_000, interval)
+    assert information_due(5 * interval + 3, interval + 7)  # a long gap: once, not once per interval missed
 
 
 def test_empty_summary() -> None:

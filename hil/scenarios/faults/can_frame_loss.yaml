@@ -1,6 +1,7 @@
 # Fault scenario 'can_frame_loss': agv1's bus loses 2 % of its frames for 20 s (a bad connector).
 # Expected: lost sensor samples and incomplete scans are counted onboard (the log sums them up each
-# second); two heartbeats of one drive lost in a row, or scans missing for 250 ms, fault the vehicle.
+# second); two heartbeats of one drive lost in a row fault the vehicle (quick stop, latched), scans
+# missing for 250 ms stop it until they are back (a STOP, then the field's restart delay).
 scenario:
   name: fault_can_frame_loss
   layout: small_warehouse

@@ -1,5 +1,6 @@
 # Fault scenario 'scanner_blinded': agv1's safety scanner window is covered for 4 s.
-# Expected: the scanner reports contamination; onboard must not drive blind (FAULT).
+# Expected: the scanner reports contamination; onboard must not drive blind: a STOP (scannerFault
+# WARNING, protective stop), and on again once scans are usable and the field has been clear for 1 s.
 scenario:
   name: fault_scanner_blinded
   layout: small_warehouse

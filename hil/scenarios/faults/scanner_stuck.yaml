@@ -1,5 +1,6 @@
 # Fault scenario 'scanner_stuck': agv1's safety scanner keeps sending one scan for 4 s.
-# Expected: onboard detects the frozen scan (FAULT).
+# Expected: onboard sees no new scan for 250 ms: a STOP (sensorStale WARNING, protective stop), and on
+# again once new scans arrive and the field has been clear for 1 s.
 scenario:
   name: fault_scanner_stuck
   layout: small_warehouse
