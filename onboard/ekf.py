@@ -175,6 +175,7 @@ class PlanarEkf:
         self._inertial_v = np.zeros(2)
         self._odometry_history: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
         self._time_s = 0.0
+        self._identity = np.eye(STATE_DIM)
         self._kf = _BodyVelocityEkf()
         self._kf.P[GYRO_BIAS, GYRO_BIAS] = params.initial_bias_std_rad_s**2
         self._kf.P[ACCEL_BIAS_X, ACCEL_BIAS_X] = self._kf.P[ACCEL_BIAS_Y, ACCEL_BIAS_Y] = \
@@ -264,40 +265,49 @@ class PlanarEkf:
         update: each is gated on the prediction alone, the accepted ones are fused together (the same
         estimate as fusing them one after the other, their noises being independent, at half the cost).
         Returns (odometry accepted, gyro accepted), None for a measurement not given."""
-        parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        x, P = self._kf.x[:, 0], self._kf.P
+        zs: list[np.ndarray] = []
+        rows: list[np.ndarray] = []
+        noises: list[np.ndarray] = []
         odometry_ok: bool | None = None
         gyro_ok: bool | None = None
         if odometry is not None:
-            z = np.array(odometry, dtype=np.float64).reshape(3, 1)
-            innovation = z - _H_ODOMETRY @ self._kf.x
-            S = _H_ODOMETRY @ self._kf.P @ _H_ODOMETRY.T + self._r_odometry
+            # H selects vx, vy and the yaw rate: S is a block of P, the innovation a slice of x.
+            innovation = np.array(odometry, dtype=np.float64) - x[VX:YAW_RATE + 1]
+            S = P[VX:YAW_RATE + 1, VX:YAW_RATE + 1] + self._r_odometry
+            nis = float(innovation @ np.linalg.solve(S, innovation))
             if self._kf.accel is not None:
-                nis = (innovation.T @ np.linalg.solve(S, innovation)).item()
                 self._detect_slip(nis > self._slip_threshold
-                                  or self._velocity_change_disagrees(odometry[0], odometry[1]), innovation)
+                                  or self._velocity_change_disagrees(odometry[0], odometry[1]),
+                                  innovation.reshape(3, 1))
             else:
                 # Without the accelerometer the wheels are the only measure of the velocity: nothing to
                 # check them against but the gate.
                 self._slip_since_s = None
-            R = self._r_odometry * self.params.slip_variance_factor if self.slipping else self._r_odometry
-            odometry_ok = self._passes_gate(z, _H_ODOMETRY, R, self._odometry_threshold)
+            R = self._r_odometry
+            if self.slipping:
+                R = R * self.params.slip_variance_factor
+                nis = float(innovation @ np.linalg.solve(S - self._r_odometry + R, innovation))
+            odometry_ok = nis <= self._odometry_threshold
             if odometry_ok:
-                parts.append((z, _H_ODOMETRY, R))
+                zs.append(np.array(odometry, dtype=np.float64))
+                rows.append(_H_ODOMETRY)
+                noises.append(np.diag(R))
             else:
                 self.rejected_odometry += 1
         if gyro_rad_s is not None:
-            z = np.array([[gyro_rad_s]])
-            gyro_ok = self._passes_gate(z, _H_GYRO, self._r_gyro, self._gyro_threshold)
+            innovation_g = gyro_rad_s - (x[YAW_RATE] + x[GYRO_BIAS])
+            s_g = P[YAW_RATE, YAW_RATE] + 2.0 * P[YAW_RATE, GYRO_BIAS] + P[GYRO_BIAS, GYRO_BIAS] + self._r_gyro[0, 0]
+            gyro_ok = bool(innovation_g * innovation_g / s_g <= self._gyro_threshold)
             if gyro_ok:
-                parts.append((z, _H_GYRO, self._r_gyro))
+                zs.append(np.array([gyro_rad_s]))
+                rows.append(_H_GYRO)
+                noises.append(np.diag(self._r_gyro))
             else:
                 self.rejected_gyro += 1
-        if len(parts) == 1:
-            self._update(*parts[0])
-        elif parts:
-            R = np.zeros((4, 4))
-            R[:3, :3], R[3:, 3:] = parts[0][2], parts[1][2]
-            self._update(np.vstack([parts[0][0], parts[1][0]]), _H_ODOMETRY_GYRO, R)
+        if zs:
+            H = rows[0] if len(rows) == 1 else _H_ODOMETRY_GYRO
+            self._update(np.concatenate(zs).reshape(-1, 1), H, np.diag(np.concatenate(noises)))
         return odometry_ok, gyro_ok
 
     def _velocity_change_disagrees(self, vx_m_s: float, vy_m_s: float) -> bool:
@@ -377,10 +387,19 @@ class PlanarEkf:
         return True
 
     def _update(self, z: np.ndarray, H: np.ndarray, R: np.ndarray) -> None:
-        self._kf.update(z, HJacobian=lambda _x: H, Hx=lambda x: H @ x, R=R)
-        self._kf.x[YAW, 0] = wrap_angle_rad(float(self._kf.x[YAW, 0]))
+        """The Kalman update of filterpy's state (x, P) in Joseph form. Done here rather than by
+        ExtendedKalmanFilter.update, which recomputes S and its inverse and copies the state three
+        times: 60 us of the 100 Hz estimation group, on each of its updates."""
+        kf = self._kf
+        PHt = kf.P @ H.T
+        S = H @ PHt + R
+        K = np.linalg.solve(S, PHt.T).T  # S is symmetric: K = P H^T S^-1
+        kf.x = kf.x + K @ (z - H @ kf.x)
+        I_KH = self._identity - K @ H
+        kf.P = I_KH @ kf.P @ I_KH.T + K @ R @ K.T
+        kf.x[YAW, 0] = wrap_angle_rad(float(kf.x[YAW, 0]))
         limit = self.params.accel_bias_limit_m_s2
-        self._kf.x[ACCEL_BIAS_X:, 0] = np.clip(self._kf.x[ACCEL_BIAS_X:, 0], -limit, limit)
+        kf.x[ACCEL_BIAS_X:, 0] = np.clip(kf.x[ACCEL_BIAS_X:, 0], -limit, limit)
 
     @property
     def x_m(self) -> float:

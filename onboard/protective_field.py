@@ -61,6 +61,8 @@ class ProtectiveField:
         angles = np.array(scanner.beam_angles_rad(), dtype=np.float64)
         self._cos, self._sin = np.cos(angles), np.sin(angles)
         self._mount = (scanner.mount_x_m, scanner.mount_y_m)
+        self._last_ranges: Sequence[float | None] | None = None
+        self._last_points: tuple[np.ndarray, np.ndarray] | None = None
         self.max_speed_m_s = max_speed_m_s
         # The warning field does not shrink as the vehicle slows, or it would speed up again and brake
         # again in turn: sized once, for full speed.
@@ -75,11 +77,16 @@ class ProtectiveField:
 
     def points(self, ranges_m: Sequence[float | None]) -> tuple[np.ndarray, np.ndarray]:
         """The returns of a scan as body-frame x and y arrays (beams without a return left out)."""
+        if ranges_m is self._last_ranges and self._last_points is not None:
+            return self._last_points  # the same scan again: the motion group runs 10 times per scan
         if len(ranges_m) != len(self._cos):
             raise ValueError(f"a scan of {len(ranges_m)} beams for a scanner of {len(self._cos)}")
         r = np.array([np.nan if v is None else v for v in ranges_m], dtype=np.float64)
         hit = np.isfinite(r)
-        return self._mount[0] + r[hit] * self._cos[hit], self._mount[1] + r[hit] * self._sin[hit]
+        points = self._mount[0] + r[hit] * self._cos[hit], self._mount[1] + r[hit] * self._sin[hit]
+        # Kept only for a tuple (immutable): a list could be changed in place and still be `is` the same.
+        self._last_ranges, self._last_points = (ranges_m, points) if isinstance(ranges_m, tuple) else (None, None)
+        return points
 
     def evaluate(self, ranges_m: Sequence[float | None], twist: tuple[float, float, float],
                  intended: tuple[float, float, float],
