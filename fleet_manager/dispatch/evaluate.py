@@ -1,0 +1,140 @@
+"""The scenario table of `agv eval dispatch`: seed 000's Tables 6 and 7 (mean tardiness and unloaded-travel
+energy per task, mean and std over the instances of each (q, lambda)) for every strategy, next to the paper's."""
+
+from __future__ import annotations
+
+import statistics
+from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+
+from fleet_manager.dispatch.des import Simulator, instance
+from fleet_manager.dispatch.shop_floor import PAPER_SHOP_FLOOR, SCENARIOS, ShopFloor
+from fleet_manager.dispatch.strategies import STRATEGIES
+
+# Seed 000, Tables 6 and 7: (mean, std) of tardiness and unloaded-travel energy, MIWT and ID3QN.
+PAPER_TARDINESS: dict[tuple[int, float], dict[str, tuple[float, float]]] = {
+    (3, 80.0): {"miwt": (5770.26, 888.08), "id3qn": (14.88, 6.13)},
+    (3, 100.0): {"miwt": (1151.66, 404.83), "id3qn": (6.75, 0.83)},
+    (3, 120.0): {"miwt": (172.21, 97.51), "id3qn": (4.10, 0.72)},
+    (4, 80.0): {"miwt": (471.76, 366.37), "id3qn": (9.87, 1.93)},
+    (4, 100.0): {"miwt": (46.96, 19.60), "id3qn": (5.81, 1.40)},
+    (4, 120.0): {"miwt": (15.70, 7.08), "id3qn": (3.03, 0.48)},
+    (5, 80.0): {"miwt": (45.39, 39.25), "id3qn": (6.67, 0.87)},
+    (5, 100.0): {"miwt": (7.14, 2.24), "id3qn": (4.56, 0.84)},
+    (5, 120.0): {"miwt": (2.50, 0.90), "id3qn": (2.39, 0.18)},
+}
+PAPER_ENERGY: dict[tuple[int, float], dict[str, tuple[float, float]]] = {
+    (3, 80.0): {"miwt": (594.11, 14.19), "id3qn": (477.63, 3.24)},
+    (3, 100.0): {"miwt": (599.49, 11.14), "id3qn": (486.82, 13.78)},
+    (3, 120.0): {"miwt": (596.29, 8.19), "id3qn": (492.19, 11.74)},
+    (4, 80.0): {"miwt": (592.97, 13.43), "id3qn": (494.67, 5.04)},
+    (4, 100.0): {"miwt": (598.83, 10.86), "id3qn": (487.76, 12.67)},
+    (4, 120.0): {"miwt": (595.99, 8.79), "id3qn": (495.00, 9.91)},
+    (5, 80.0): {"miwt": (592.74, 12.74), "id3qn": (486.56, 12.68)},
+    (5, 100.0): {"miwt": (598.87, 11.25), "id3qn": (487.37, 12.27)},
+    (5, 120.0): {"miwt": (596.07, 8.34), "id3qn": (493.52, 11.26)},
+}
+COLUMNS = ("nearest", "miwt", "batch", "id3qn")  # id3qn: not trained yet, its column stays empty
+LABELS = {"nearest": "nearest idle", "miwt": "MIWT", "batch": "batch (LSA)", "id3qn": "ID3QN"}
+
+
+@dataclass(frozen=True, slots=True)
+class InstanceResult:
+    q: int
+    lambda_s: float
+    index: int
+    strategy: str
+    mean_tardiness_s: float
+    mean_unloaded_as: float
+    swaps: int
+    forced_swaps: int
+    min_soc: float
+
+
+def run_instance(q: int, lambda_s: float, index: int, n_tasks: int,
+                 shop: ShopFloor = PAPER_SHOP_FLOOR) -> list[InstanceResult]:
+    """Every registered strategy on one instance (the same tasks and initial SoC for each)."""
+    tasks, soc = instance(shop, q, lambda_s, index, n_tasks)
+    out = []
+    for name, cls in STRATEGIES.items():
+        r = Simulator(shop, tasks, soc).run(cls())
+        out.append(InstanceResult(q, lambda_s, index, name, r.mean_tardiness_s, r.mean_unloaded_as, r.swaps,
+                                  r.forced_swaps, r.min_charge_as / shop.battery_capacity_as))
+    return out
+
+
+def _run_unit(unit: tuple[int, float, int, int]) -> list[InstanceResult]:
+    return run_instance(*unit)
+
+
+def run_table(instances: int, n_tasks: int, jobs: int = 1,
+              progress: Callable[[int, int], None] | None = None) -> list[InstanceResult]:
+    units = [(q, lam, i, n_tasks) for q, lam in SCENARIOS for i in range(instances)]
+    results: list[InstanceResult] = []
+    done = 0
+    if jobs > 1:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            chunks: Iterable[list[InstanceResult]] = pool.map(_run_unit, units, chunksize=max(1, len(units) // 32))
+            for chunk in chunks:
+                results.extend(chunk)
+                done += 1
+                if progress:
+                    progress(done, len(units))
+    else:
+        for unit in units:
+            results.extend(_run_unit(unit))
+            done += 1
+            if progress:
+                progress(done, len(units))
+    return results
+
+
+def _mean_std(values: list[float]) -> tuple[float, float]:
+    """Mean and sample std over the instances (the paper does not say which std; n - 1 here)."""
+    return statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else 0.0
+
+
+def summarize(results: list[InstanceResult]) -> list[dict[str, object]]:
+    rows: list[dict[str, object]] = []
+    for q, lam in SCENARIOS:
+        per: dict[str, object] = {}
+        for name in STRATEGIES:
+            mine = [r for r in results if (r.q, r.lambda_s, r.strategy) == (q, lam, name)]
+            if not mine:
+                continue
+            tard = [r.mean_tardiness_s for r in mine]
+            energy = [r.mean_unloaded_as for r in mine]
+            per[name] = {"tardiness_s": _mean_std(tard), "unloaded_as": _mean_std(energy),
+                         "instances": {"tardiness_s": tard, "unloaded_as": energy,
+                                       "swaps": [r.swaps for r in mine], "forced_swaps": [r.forced_swaps for r in mine],
+                                       "min_soc": [r.min_soc for r in mine]}}
+        if per:
+            rows.append({"q": q, "lambda_s": lam, "strategies": per,
+                         "paper": {"tardiness_s": PAPER_TARDINESS[(q, lam)], "unloaded_as": PAPER_ENERGY[(q, lam)]}})
+    return rows
+
+
+def format_tables(rows: list[dict[str, object]]) -> str:
+    """Two markdown tables in the shape of Tables 6 and 7, ours then the paper's MIWT and ID3QN."""
+    out: list[str] = []
+    for key, title in (("tardiness_s", "Mean tardiness per task, s (Table 6)"),
+                       ("unloaded_as", "Unloaded-travel energy per task, A s (Table 7)")):
+        out += [f"{title}:", "",
+                "| (q, λ) | " + " | ".join(LABELS[c] for c in COLUMNS) + " | paper MIWT | paper ID3QN |",
+                "| --- |" + " ---: |" * (len(COLUMNS) + 2)]
+        for row in rows:
+            per = row["strategies"]
+            paper = row["paper"]
+            assert isinstance(per, dict) and isinstance(paper, dict)
+            cells = []
+            for c in COLUMNS:
+                if c in per:
+                    mean, std = per[c][key]
+                    cells.append(f"{mean:.2f} ± {std:.2f}")
+                else:
+                    cells.append("—")
+            cells += [f"{m:.2f} ± {s:.2f}" for m, s in (paper[key]["miwt"], paper[key]["id3qn"])]
+            out.append(f"| ({row['q']}, {row['lambda_s']:.0f}) | " + " | ".join(cells) + " |")
+        out.append("")
+    return "\n".join(out).rstrip()
