@@ -36,6 +36,7 @@ log = logging.getLogger(__name__)
 SUBMIT_KEY = "agv/fleet/tasks/submit"
 TASKS_KEY = "agv/fleet/tasks"
 VEHICLES_KEY = "agv/fleet/vehicles"
+STATIONS_KEY = "agv/fleet/stations"  # broken stations or machines: empty payload lists, an object sets
 PROGRESS_LOG_PERIOD_S = 10.0
 _MAX_QUERY_WAIT_S = 0.1  # longest the loop waits for a query before looking at the stop event again
 
@@ -127,6 +128,25 @@ def _submit(manager: FleetManager, payload: bytes) -> bytes:
     return json.dumps({"task_id": task.task_id, "state": str(task.state)}).encode("utf-8")
 
 
+def _stations(manager: FleetManager, payload: bytes) -> bytes:
+    if payload:
+        try:
+            request = json.loads(payload.decode("utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            return _error(f"request is not JSON: {exc}")
+        usage = 'request must be a JSON object {"node": id, "broken": true or false, "reason": optional text}'
+        if not isinstance(request, dict):
+            return _error(usage)
+        node, broken, reason = request.get("node"), request.get("broken"), request.get("reason", "")
+        if not isinstance(node, str) or not isinstance(broken, bool) or not isinstance(reason, str):
+            return _error(usage)
+        try:
+            manager.set_broken(node, broken, reason)
+        except ValueError as exc:
+            return _error(str(exc))
+    return json.dumps({"broken": manager.broken_nodes()}).encode("utf-8")
+
+
 def query_handler(manager: FleetManager) -> QueryHandler:
     """The daemon's answers, as a plain (key, payload) -> reply function (called on the loop thread)."""
 
@@ -137,6 +157,8 @@ def query_handler(manager: FleetManager) -> QueryHandler:
             return json.dumps([t.to_dict() for t in manager.tasks()]).encode("utf-8")
         if key == VEHICLES_KEY:
             return json.dumps([v.to_dict() for v in manager.vehicles()]).encode("utf-8")
+        if key == STATIONS_KEY:
+            return _stations(manager, payload)
         return _error(f"unknown request key {key!r}")
 
     return handle
@@ -231,7 +253,7 @@ def run_daemon(config: DaemonConfig, stop: threading.Event | None = None) -> Non
         except BaseException:
             store.close()
             raise
-        for key in (SUBMIT_KEY, TASKS_KEY, VEHICLES_KEY):
+        for key in (SUBMIT_KEY, TASKS_KEY, VEHICLES_KEY, STATIONS_KEY):
             queryables.append(session.declare_queryable(key, _enqueue(requests, key)))
         log.info(
             "fleet manager up: layout %s, %d task(s) in %s, listen %s, connect %s, %.1f Hz",
@@ -275,10 +297,16 @@ def _matching(querier: zenoh.Querier) -> bool:
     return bool(getattr(status, "matching", status))
 
 
-def _request(endpoint: str, key: str, payload: bytes | None, timeout_s: float) -> Any:
-    """One query to the daemon reached through `endpoint`; its JSON reply."""
+def _request(
+    endpoint: str, key: str, payload: bytes | None, timeout_s: float, session: zenoh.Session | None = None
+) -> Any:
+    """One query to the daemon reached through `endpoint` (or through `session`, already connected to it, which
+    is left open: a program sending many requests saves a session set-up, up to 0.5 s, per request); its JSON
+    reply."""
     deadline_s = time.monotonic() + timeout_s
-    session = open_session(connect=[check_endpoint(endpoint)])
+    own = session is None
+    if session is None:
+        session = open_session(connect=[check_endpoint(endpoint)])
     try:
         # Waiting for the queryable to be known first means the one query sent is really delivered:
         # a retried submit could otherwise add the task twice.
@@ -301,32 +329,63 @@ def _request(endpoint: str, key: str, payload: bytes | None, timeout_s: float) -
                 raise RuntimeError(f"fleet manager at {endpoint} failed {key}: {detail}")
         raise TimeoutError(f"fleet manager at {endpoint} did not answer {key} within {timeout_s} s")
     finally:
-        session.close()  # type: ignore[no-untyped-call]  # the zenoh stub has no return type
+        if own:
+            session.close()  # type: ignore[no-untyped-call]  # the zenoh stub has no return type
 
 
 def submit_task_remote(
-    endpoint: str, from_node: str, to_node: str, timeout_s: float = 5.0, task_id: str | None = None
+    endpoint: str,
+    from_node: str,
+    to_node: str,
+    timeout_s: float = 5.0,
+    task_id: str | None = None,
+    session: zenoh.Session | None = None,
 ) -> dict[str, Any]:
     """Submit a task; returns {"task_id", "state"}, or {"error"} when the daemon refused it."""
     request: dict[str, Any] = {"from": from_node, "to": to_node}
     if task_id is not None:
         request["task_id"] = task_id
-    reply = _request(endpoint, SUBMIT_KEY, json.dumps(request).encode("utf-8"), timeout_s)
+    reply = _request(endpoint, SUBMIT_KEY, json.dumps(request).encode("utf-8"), timeout_s, session)
     if not isinstance(reply, dict):
         raise RuntimeError(f"fleet manager at {endpoint}: unexpected reply {reply!r}")
     return reply
 
 
-def list_tasks_remote(endpoint: str, timeout_s: float = 5.0) -> list[dict[str, Any]]:
-    reply = _request(endpoint, TASKS_KEY, None, timeout_s)
+def list_tasks_remote(
+    endpoint: str, timeout_s: float = 5.0, session: zenoh.Session | None = None
+) -> list[dict[str, Any]]:
+    reply = _request(endpoint, TASKS_KEY, None, timeout_s, session)
     if not isinstance(reply, list):
         raise RuntimeError(f"fleet manager at {endpoint}: unexpected reply {reply!r}")
     return reply
 
 
-def list_vehicles_remote(endpoint: str, timeout_s: float = 5.0) -> list[dict[str, Any]]:
-    reply = _request(endpoint, VEHICLES_KEY, None, timeout_s)
+def list_vehicles_remote(
+    endpoint: str, timeout_s: float = 5.0, session: zenoh.Session | None = None
+) -> list[dict[str, Any]]:
+    reply = _request(endpoint, VEHICLES_KEY, None, timeout_s, session)
     if not isinstance(reply, list):
+        raise RuntimeError(f"fleet manager at {endpoint}: unexpected reply {reply!r}")
+    return reply
+
+
+def stations_remote(
+    endpoint: str,
+    node: str | None = None,
+    broken: bool | None = None,
+    reason: str = "",
+    timeout_s: float = 5.0,
+    session: zenoh.Session | None = None,
+) -> dict[str, Any]:
+    """Mark `node` broken or repaired (both given), or only read; returns {"broken": {node: reason}} or
+    {"error"}."""
+    if (node is None) != (broken is None):
+        raise ValueError("give both node and broken, or neither")
+    payload = None
+    if node is not None:
+        payload = json.dumps({"node": node, "broken": broken, "reason": reason}).encode("utf-8")
+    reply = _request(endpoint, STATIONS_KEY, payload, timeout_s, session)
+    if not isinstance(reply, dict):
         raise RuntimeError(f"fleet manager at {endpoint}: unexpected reply {reply!r}")
     return reply
 

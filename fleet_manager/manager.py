@@ -147,6 +147,21 @@ class FleetManager:
         log.info("instant action %s sent to vehicle %s", action_type, serial_number)
         return action_id
 
+    def set_broken(self, node_id: str, broken: bool, reason: str = "") -> None:
+        """Mark a station or machine (a task's pick or drop node) broken or repaired. A broken one gets no
+        new work: tasks to or from it wait, PENDING, until it is repaired; orders already sent go on."""
+        if not self.graph.has_node(node_id):
+            raise ValueError(f"node {node_id!r} is not in layout {self.layout.name!r}")
+        if broken:
+            self.store.set_broken(node_id, reason or "marked broken", self.clock.now_us())
+            log.warning("node %s marked broken: %s", node_id, reason or "no reason given")
+        elif self.store.clear_broken(node_id):
+            log.info("node %s back in service", node_id)
+
+    def broken_nodes(self) -> dict[str, str]:
+        """node id -> reason, of every station or machine marked broken."""
+        return {node: reason for node, (reason, _) in self.store.broken().items()}
+
     def step(self) -> None:
         now_us = self.clock.now_us()
         self._receive(now_us)
@@ -365,7 +380,10 @@ class FleetManager:
         if self._awaiting_recovery(now_us):
             return
         busy = {o.vehicle for o in self._in_flight.values()}
+        broken = self.store.broken()
         for task in self.store.pending():
+            if task.from_node in broken or task.to_node in broken:
+                continue  # waits for the repair; later tasks may go first
             unknown = [n for n in (task.from_node, task.to_node) if not self.graph.has_node(n)]
             if unknown:  # stored under another layout: it can never be routed here
                 self.store.fail(task.task_id, f"node(s) {unknown} not in layout {self.layout.name!r}", now_us)

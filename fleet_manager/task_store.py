@@ -34,6 +34,11 @@ CREATE TABLE IF NOT EXISTS tasks (
     attempts INTEGER NOT NULL DEFAULT 0,
     last_error TEXT
 );
+CREATE TABLE IF NOT EXISTS broken_nodes (
+    node_id TEXT PRIMARY KEY,
+    reason TEXT NOT NULL,
+    since_us INTEGER NOT NULL
+);
 """
 
 _COLUMNS = (
@@ -194,6 +199,27 @@ class TaskStore:
             (str(TaskState.PENDING), reason),
         )
         return self._require(task_id)
+
+    def set_broken(self, node_id: str, reason: str, now_us: int) -> None:
+        """A station or machine (the node a task picks or drops at) out of service until `clear_broken`.
+
+        Stored with the tasks so that a restarted daemon does not send work to a station still broken."""
+        with self._transaction() as db:
+            db.execute(
+                "INSERT INTO broken_nodes (node_id, reason, since_us) VALUES (?, ?, ?)"
+                " ON CONFLICT (node_id) DO UPDATE SET reason = excluded.reason",
+                (node_id, reason, now_us),
+            )
+
+    def clear_broken(self, node_id: str) -> bool:
+        """Back in service; False when it was not marked broken."""
+        with self._transaction() as db:
+            return db.execute("DELETE FROM broken_nodes WHERE node_id = ?", (node_id,)).rowcount > 0
+
+    def broken(self) -> dict[str, tuple[str, int]]:
+        """node id -> (reason, since when), in node id order."""
+        rows = self._db.execute("SELECT node_id, reason, since_us FROM broken_nodes ORDER BY node_id")
+        return {r[0]: (r[1], r[2]) for r in rows}
 
     def close(self) -> None:
         self._db.close()

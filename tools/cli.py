@@ -5,6 +5,9 @@
     agv fleet serve --config FILE
     agv fleet submit --from NODE --to NODE [--connect ENDPOINT]
     agv fleet list | status [--connect ENDPOINT]
+    agv fleet station [NODE --broken [--reason TEXT] | NODE --repaired] [--connect ENDPOINT]
+    agv eval dispatch [--instances N] [--tasks N] [--jobs N]
+    agv train dispatch [--episodes N] [--seed S] [--out models/id3qn_dispatch.pt]
 """
 
 from __future__ import annotations
@@ -60,10 +63,94 @@ def build_parser() -> argparse.ArgumentParser:
     submit.add_argument("--to", dest="to_node", required=True)
     for name, text in (("list", "list the daemon's tasks"), ("status", "list the vehicles the daemon sees")):
         fleet.add_parser(name, help=text)
-    for p in (submit, fleet.choices["list"], fleet.choices["status"]):
+    station = fleet.add_parser("station", help="mark a station or machine (a task node) broken or repaired; "
+                               "without arguments, list the broken ones")
+    station.add_argument("node", nargs="?", help="the node a task picks or drops at")
+    mark = station.add_mutually_exclusive_group()
+    mark.add_argument("--broken", action="store_true", help="it gets no new work until repaired")
+    mark.add_argument("--repaired", action="store_true")
+    station.add_argument("--reason", default="", help="why it is broken (kept with the mark)")
+    for p in (submit, fleet.choices["list"], fleet.choices["status"], station):
         p.add_argument("--connect", type=_endpoint, default=DEFAULT_FLEET_ENDPOINT, help="the daemon's endpoint")
         p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the daemon's answer")
+    evaluate = commands.add_parser("eval", help="evaluations that write BENCHMARKS.md").add_subparsers(
+        dest="eval_command", required=True)
+    dispatch = evaluate.add_parser("dispatch", help="seed 000's Tables 6-7: dispatch strategies on the shop-floor DES")
+    dispatch.add_argument("--instances", type=int, default=10, help="instances per scenario (default 10)")
+    dispatch.add_argument("--tasks", type=int, default=500, help="tasks per instance (default 500)")
+    dispatch.add_argument("--jobs", type=int, default=2, help="worker processes over instances (default 2)")
+    dispatch.add_argument("--json", type=Path, default=Path("bench/results/dispatch_eval.json"), help="raw results")
+    dispatch.add_argument("--no-benchmarks-md", action="store_true", help="do not rewrite BENCHMARKS.md")
+    training = commands.add_parser("train", help="train learned components").add_subparsers(
+        dest="train_command", required=True)
+    tdispatch = training.add_parser("dispatch", help="train the ID3QN dispatcher on the shop-floor DES")
+    tdispatch.add_argument("--episodes", type=int, default=150, help="episodes of --tasks tasks (default 150)")
+    tdispatch.add_argument("--seed", type=int, default=0)
+    tdispatch.add_argument("--tasks", type=int, default=500, help="tasks per episode (default 500)")
+    tdispatch.add_argument("--out", type=Path, default=Path("models/id3qn_dispatch.pt"), help="weights to write")
+    tdispatch.add_argument("--validate-every", type=int, default=10, help="episodes between validations and "
+                           "checkpoints (default 10; the best validated policy is written)")
+    tdispatch.add_argument("--checkpoints", type=Path, default=Path("runs/id3qn_dispatch"), help="checkpoint folder")
+    tdispatch.add_argument("--figure", type=Path, default=Path("docs/figures/id3qn_learning_curve.png"))
     return parser
+
+
+def _train_dispatch(args: argparse.Namespace) -> int:
+    from fleet_manager.dispatch import id3qn
+
+    command = f"agv train dispatch --episodes {args.episodes} --seed {args.seed} --tasks {args.tasks} --out {args.out}"
+    id3qn.torch.set_num_threads(1)
+
+    def progress(log: id3qn.EpisodeLog) -> None:
+        print(f"  episode {log.episode}/{args.episodes} (q {log.q}, lambda {log.lambda_s:.0f}) return "
+              f"{log.episode_return:8.1f} tardiness {log.mean_tardiness_s:7.2f} s eps {log.epsilon:.2f}", flush=True)
+
+    def checkpoint(episode: int, net: id3qn.DuelingQNet) -> None:
+        path = args.checkpoints / f"episode_{episode:04d}.pt"
+        id3qn.save_weights(net, path, {"episode": episode, "seed": args.seed})
+        print(f"  checkpoint {path}", flush=True)
+
+    result = id3qn.train(args.episodes, args.seed, args.tasks, validate_every=args.validate_every,
+                         checkpoint=checkpoint, progress=progress)
+    for episode, score in result.validation:
+        print(f"  validation after episode {episode}: mean tardiness {score:.2f} s")
+    id3qn.save_weights(result.net, args.out, {"command": command, "seed": args.seed, "episodes": args.episodes,
+                                              "best_episode": result.best_episode, "wall_s": result.wall_s,
+                                              "steps": result.steps, "hyper": result.hyper})
+    card = id3qn.write_card(args.out.with_suffix(".md"), result, command, args.seed, args.episodes, args.tasks)
+    figure = id3qn.plot_learning_curve(result, args.figure)
+    print(f"wrote {args.out} (episode {result.best_episode}), {card}, {figure}; wall time {result.wall_s:.0f} s")
+    return 0
+
+
+def _eval_dispatch(args: argparse.Namespace) -> int:
+    import time
+
+    from fleet_manager.dispatch.evaluate import format_tables, run_table, summarize
+    from tools.benchmarks_md import write_section
+
+    command = f"agv eval dispatch --instances {args.instances} --tasks {args.tasks} --jobs {args.jobs}"
+    t0 = time.perf_counter()
+    results = run_table(args.instances, args.tasks, args.jobs,
+                        lambda done, total: print(f"  instance {done}/{total}", end="\r", flush=True))
+    wall_s = time.perf_counter() - t0
+    rows = summarize(results)
+    tables = format_tables(rows)
+    print(f"\n{tables}\nwall time {wall_s:.1f} s ({args.jobs} job(s))")
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps({"command": command, "wall_s": wall_s, "instances": args.instances,
+                                     "tasks": args.tasks, "jobs": args.jobs, "scenarios": rows}, indent=1))
+    if not args.no_benchmarks_md:
+        body = "\n".join([
+            f"Command: `.venv/bin/{command}` (wall time {wall_s:.1f} s on this machine; raw: `{args.json}`).",
+            "Discrete-event model of seed 000's shop floor (`fleet_manager/dispatch/`; docs/decisions.md, 'Dispatch",
+            "model of seed 000', for what the paper leaves open: layout, df = 3, initial SoC). Mean and std over the",
+            f"{args.instances} instances of {args.tasks} tasks; each strategy runs on the same tasks. ID3QN is not",
+            "trained yet: its column is empty. The paper's figures come from its Unity twin (A* paths, collision",
+            "avoidance, PID motion): compare the ordering of the strategies, not the values.",
+            "", tables])
+        print(f"updated {write_section('dispatch-eval', 'Dispatch strategies (seed 000, Tables 6-7)', body)}")
+    return 0
 
 
 def _sil_run(args: argparse.Namespace) -> int:
@@ -120,6 +207,14 @@ def _fleet(args: argparse.Namespace) -> int:
         reply = daemon.submit_task_remote(args.connect, args.from_node, args.to_node, timeout_s=args.timeout)
         print(json.dumps(reply, indent=2))
         return 1 if "error" in reply else 0
+    if args.fleet_command == "station":
+        if (args.node is None) == (args.broken or args.repaired):
+            print("agv fleet station: give a NODE with --broken or --repaired, or nothing to list", file=sys.stderr)
+            return 2
+        broken = None if args.node is None else bool(args.broken)
+        reply = daemon.stations_remote(args.connect, args.node, broken, args.reason, timeout_s=args.timeout)
+        print(json.dumps(reply, indent=2))
+        return 1 if "error" in reply else 0
     if args.fleet_command == "list":
         rows = daemon.list_tasks_remote(args.connect, timeout_s=args.timeout)
     else:
@@ -138,6 +233,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _sil_run(args)
         if args.command == "layout":
             return _layout_render(args)
+        if args.command == "eval":
+            return _eval_dispatch(args)
+        if args.command == "train":
+            return _train_dispatch(args)
         return _fleet(args)
     except ConfigError as exc:
         print(f"agv: {exc}", file=sys.stderr)

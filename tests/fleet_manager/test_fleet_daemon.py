@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
@@ -21,11 +22,13 @@ from fleet_manager.daemon import (
     list_vehicles_remote,
     load_daemon_config,
     run_daemon,
+    stations_remote,
     submit_task_remote,
 )
 from fleet_manager.task_store import TaskState, TaskStore
 from interfaces.config_loading import ConfigError
-from interfaces.zenoh_transport import free_loopback_endpoint
+from interfaces.zenoh_transport import free_loopback_endpoint, open_session
+from tools.cli import main as agv_main
 
 
 def _write_config(folder: Path, daemon: str, fleet: str = "") -> Path:
@@ -140,6 +143,13 @@ def test_example_config_is_valid(tmp_path: Path) -> None:
             "  max_speed_m_s: -1\n",
             "fleet.max_speed_m_s",
         ),
+        (
+            "  layout_path: grid.yaml\n  db_path: t.sqlite\n  listen: [tcp/127.0.0.1:7447]\n",
+            "  max_attempts: 0\n",
+            "fleet.max_attempts",
+        ),
+        ("  layout_path: grid.yaml\n  listen: [tcp/127.0.0.1:7447]\n", "", "daemon.db_path"),
+        ("  layout_path: grid.yaml\n  db_path: t.sqlite\n  listen: tcp/127.0.0.1:7447\n", "", "daemon.listen"),
     ],
 )
 def test_bad_config_names_file_and_field(
@@ -193,3 +203,47 @@ def test_sigterm_stops_a_daemon_on_the_main_thread(tmp_path: Path) -> None:
     run_daemon(load_daemon_config(path))
     assert time.monotonic() - t0 < 5.0
     assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_stations_marked_broken_over_zenoh_and_the_cli(
+    daemon: RunningDaemon, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert stations_remote(daemon.endpoint) == {"broken": {}}
+    assert stations_remote(daemon.endpoint, "B2", True, "conveyor jammed") == {"broken": {"B2": "conveyor jammed"}}
+    assert "'Z9'" in stations_remote(daemon.endpoint, "Z9", True)["error"]
+    session = open_session(connect=[daemon.endpoint])
+    try:  # a malformed request is answered with the expected shape, the daemon carries on
+        replies = list(session.get("agv/fleet/stations", payload=b'{"node": "B2"}', timeout=5.0))
+        assert replies[0].ok is not None and "JSON object" in replies[0].ok.payload.to_string()
+    finally:
+        session.close()  # type: ignore[no-untyped-call]
+
+    connect = ["--connect", daemon.endpoint]
+    assert agv_main(["fleet", "station", "A1", "--broken", "--reason", "machine down", *connect]) == 0
+    assert json.loads(capsys.readouterr().out) == {"broken": {"A1": "machine down", "B2": "conveyor jammed"}}
+    assert agv_main(["fleet", "station", "B2", "--repaired", *connect]) == 0
+    assert json.loads(capsys.readouterr().out) == {"broken": {"A1": "machine down"}}
+    assert agv_main(["fleet", "station", "B2", *connect]) == 2  # a node needs --broken or --repaired
+    assert "--broken or --repaired" in capsys.readouterr().err
+
+    assert agv_main(["fleet", "submit", "--from", "A1", "--to", "C3", *connect]) == 0
+    assert json.loads(capsys.readouterr().out) == {"task_id": "T0001", "state": "PENDING"}
+    assert agv_main(["fleet", "list", *connect]) == 0
+    assert [(t["task_id"], t["state"]) for t in json.loads(capsys.readouterr().out)] == [("T0001", "PENDING")]
+    assert agv_main(["fleet", "status", *connect]) == 0
+    assert json.loads(capsys.readouterr().out) == []
+
+
+def test_serve_with_a_bad_config_exits_2_naming_file_and_field(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    missing = tmp_path / "nowhere.yaml"
+    assert agv_main(["fleet", "serve", "--config", str(missing)]) == 2
+    assert f"{missing}: cannot be read" in capsys.readouterr().err
+    write_grid_layout(tmp_path)
+    path = tmp_path / "fleet.yaml"
+    path.write_text("daemon:\n  layout_path: grid.yaml\n  db_path: t.sqlite\n  listen: [tcp/127.0.0.1:7447]\n"
+                    "fleets: {}\n", encoding="utf-8")
+    assert agv_main(["fleet", "serve", "--config", str(path)]) == 2
+    assert f"{path}: field 'fleets': expected one of the known fields ['daemon', 'fleet']" in capsys.readouterr().err
+    assert not (tmp_path / "t.sqlite").exists()  # refused before anything was opened

@@ -349,3 +349,62 @@ def test_operator_instant_action_reaches_the_vehicle_as_valid_vda5050(bench: Ben
     (action,) = peer.instant_actions[0].actions
     assert (action.action_type, action.action_id) == ("resume", action_id)
     assert manager.stats["instant_actions_sent"] == 1
+
+
+@pytest.mark.parametrize("failure", ["fatal_error", "connection_broken"])
+def test_a_lost_vehicle_has_its_task_reassigned_and_done_by_another(bench: Bench, failure: str) -> None:
+    agv1 = bench.add_peer("agv1", "A1")
+    agv2 = bench.add_peer("agv2", "C3")
+    manager = bench.start_manager()
+    bench.run_until(manager, lambda: _idle(manager, "agv1") and _idle(manager, "agv2"))
+    manager.submit_task("B1", "B3")  # agv1 is nearest to the pick
+    bench.run_until(manager, lambda: _view(manager, "agv1").order_id == "T0001-0")
+    assert len(agv2.orders_raw) == 0
+    if failure == "fatal_error":  # e.g. a drive fault: FATAL, not tied to the order
+        agv1.errors = [Error("driveFault", "FATAL", "wheel drive 2 in FAULT", None, [])]
+    else:
+        agv1.drop_token()
+    bench.run_until(manager, lambda: len(agv2.orders_raw) == 1)
+    task = _task(manager, "T0001")
+    assert (task.state, task.vehicle, task.order_id, task.attempts) == (TaskState.ASSIGNED, "agv2", "T0001-1", 1)
+    expected = "FATAL error (driveFault)" if failure == "fatal_error" else "connection CONNECTIONBROKEN"
+    assert task.last_error is not None and expected in task.last_error
+    assert not {"A1"} & set(n.node_id for n in _checked_order(agv2.orders_raw[0]).nodes)  # around agv1
+
+    agv2.auto_drive = True
+    bench.run_until(manager, lambda: _task(manager, "T0001").state is TaskState.DONE)
+    assert _task(manager, "T0001").vehicle == "agv2"
+    manager.submit_task("A2", "A3")  # nearer agv1, which is still lost: agv2 does it
+    bench.run_until(manager, lambda: _task(manager, "T0002").state is TaskState.DONE)
+    assert len(agv1.orders_raw) == 1 and len(agv2.orders_raw) == 2
+    assert manager.stats["requeued"] == 1 and manager.stats["tasks_done"] == 2
+
+
+def test_a_broken_station_gets_no_new_work_until_repaired_even_across_a_restart(bench: Bench) -> None:
+    peer = bench.add_peer("agv1", "A1")
+    first = bench.start_manager()
+    bench.run_until(first, lambda: _idle(first, "agv1"))
+    with pytest.raises(ValueError, match="'Z9'"):
+        first.set_broken("Z9", True)
+    first.set_broken("C3", True, "conveyor jammed")
+    first.submit_task("B1", "C3")  # drops at the broken station
+    first.submit_task("A2", "A3")
+    first.submit_task("C3", "B2")  # picks there
+    assert first.broken_nodes() == {"C3": "conveyor jammed"}
+    peer.auto_drive = True
+    bench.run_until(first, lambda: _task(first, "T0002").state is TaskState.DONE)
+    for _ in range(10):
+        bench.run_until(first, lambda: True)
+    assert [t.state for t in first.tasks()] == [TaskState.PENDING, TaskState.DONE, TaskState.PENDING]
+    assert len(peer.orders_raw) == 1
+    bench.stop_manager(first)
+
+    second = bench.start_manager()  # the mark is stored with the tasks
+    assert second.broken_nodes() == {"C3": "conveyor jammed"}
+    for _ in range(10):
+        bench.run_until(second, lambda: True)
+    assert len(peer.orders_raw) == 1
+    second.set_broken("C3", False)
+    assert second.broken_nodes() == {}
+    bench.run_until(second, lambda: all(t.state is TaskState.DONE for t in second.tasks()), timeout_s=5.0)
+    assert [decode(Topic.ORDER, raw).order_id for raw in peer.orders_raw] == ["T0002-0", "T0001-0", "T0003-0"]

@@ -116,3 +116,19 @@ def test_unknown_schema_version_is_refused(db_path: Path) -> None:
     db.close()
     with pytest.raises(RuntimeError, match="schema version 99"):
         TaskStore(db_path)
+
+
+def test_broken_nodes_are_stored_and_cleared(db_path: Path) -> None:
+    store = TaskStore(db_path)
+    store.set_broken("C3", "conveyor jammed", 10)
+    store.set_broken("C3", "still jammed", 20)  # a second mark updates the reason, keeps since when
+    store.set_broken("A1", "machine down", 30)
+    store.close()
+    reopened = TaskStore(db_path)
+    try:
+        assert reopened.broken() == {"A1": ("machine down", 30), "C3": ("still jammed", 10)}
+        assert reopened.clear_broken("C3") is True
+        assert reopened.clear_broken("C3") is False
+        assert reopened.broken() == {"A1": ("machine down", 30)}
+    finally:
+        reopened.close()
