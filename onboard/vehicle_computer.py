@@ -66,13 +66,10 @@ from onboard.watchdogs import localization_score
 ONBOARD_GROUPS = tuple(g for g in rates.RATE_GROUPS if g.owner == "onboard")
 ESTIMATOR_INFO_TYPE = "estimatorHealth"  # state.information: the EKF's gate and slip counters
 DRIVING_SPEED_M_S = 0.02  # above this the state reports driving
-# A moving vehicle's scans change; identical scans this many times in a row mean a stuck scanner. (At
-# standstill the range noise changes them too, but a noise-free simulated scanner would not.)
-FROZEN_SCANS_LIMIT = 5
 WARNING_SPEED_TOLERANCE_M_S = 0.02
 GRAVITY_M_S2 = 9.81
 ROLLING_FF_RAMP_RAD_S = 0.05  # the feed-forward of rolling resistance grows to full over this wheel speed
-SCAN_CHANGES_ABOVE_M_S = 0.05
+SCAN_CHANGES_ABOVE_M_S = 0.05  # a healthy scanner's scans change above this speed (watchdogs)
 # Wheel velocity loop, torque in Nm per rad/s of error. The plant's wheel sees ~0.22 kg m^2 (its own
 # inertia plus a quarter of the chassis through the rollers), so kp = 6 closes the loop near 27 rad/s,
 # well inside the 200 Hz SYNC rate with its one cycle of delay; feed-forward covers viscous friction.
