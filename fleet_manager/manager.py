@@ -73,6 +73,15 @@ class _OrderInFlight:
     routed: bool  # the reservation table holds this order's route
     seen: bool = False  # a state of the vehicle was looked at since this manager owns the order
     acknowledged: bool = False  # a state of the vehicle showed this order id
+    # Time the vehicle reported itself paused (VDA 5050 startPause) does not count toward the order
+    # timeout: an operator's pause must not make the fleet give the task up.
+    paused_us: int = 0
+    paused_since_us: int | None = None
+
+    def active_us(self, now_us: int) -> int:
+        """Time since the order was sent, less the time the vehicle spent paused."""
+        ongoing = 0 if self.paused_since_us is None else now_us - self.paused_since_us
+        return now_us - self.started_us - self.paused_us - ongoing
 
 
 class FleetManager:
@@ -225,6 +234,11 @@ class FleetManager:
                 self._give_up(order, view, f"order timeout ({self.config.order_timeout_s} s)", now_us)
             return
         order.seen = True
+        if state.paused and order.paused_since_us is None:
+            order.paused_since_us = now_us
+        elif not state.paused and order.paused_since_us is not None:
+            order.paused_us += now_us - order.paused_since_us
+            order.paused_since_us = None
         ours = state.order_id == order.order_id
         if ours:
             order.acknowledged = True
@@ -261,7 +275,7 @@ class FleetManager:
             types = ", ".join(sorted(e.error_type for e in state.errors if e.error_level == ErrorLevel.FATAL))
             return f"vehicle FATAL error ({types})"
         elapsed_us = now_us - order.started_us
-        if elapsed_us > self.config.order_timeout_s * _US_PER_S:
+        if order.active_us(now_us) > self.config.order_timeout_s * _US_PER_S:
             return f"order timeout ({self.config.order_timeout_s} s)"
         newer_state = view.last_state_us is not None and view.last_state_us > order.started_us
         ack_overdue = elapsed_us > self.config.order_ack_timeout_s * _US_PER_S

@@ -65,6 +65,8 @@ def build_factsheet(spec: VehicleSpec, header: tuple[int, str, str, str, str]) -
                 AgvAction(actions.PICK, ["NODE"], "pick up a load", [duration]),
                 AgvAction(actions.DROP, ["NODE"], "put down the load", [duration]),
                 AgvAction(actions.CANCEL_ORDER, ["INSTANT"], "cancel the order and stop"),
+                AgvAction(actions.START_PAUSE, ["INSTANT"], "stop driving and hold the order (actions go on)"),
+                AgvAction(actions.STOP_PAUSE, ["INSTANT"], "drive on with the order after a pause"),
                 AgvAction(actions.INIT_POSITION, ["INSTANT"], "set the pose and the last node", [
                     AgvActionParameter("x", "FLOAT"), AgvActionParameter("y", "FLOAT"),
                     AgvActionParameter("theta", "FLOAT"), AgvActionParameter("mapId", "STRING"),

@@ -167,6 +167,9 @@ class OnboardComputer:
         self._link_errors: list[Error] = []
         self._state_requested = False
         self._distance_since_node_m = 0.0
+        # VDA 5050 pause (§6.8.1 startPause / stopPause): no driving, actions go on, the order is kept.
+        self._paused = False
+        self._pause_action: ActionState | None = None  # RUNNING until the vehicle stands
 
     # -- rate groups -----------------------------------------------------------------------------------
     def run(self, group: str, now_us: int) -> None:
@@ -265,7 +268,11 @@ class OnboardComputer:
         vx, vy, _ = self.ekf.velocity_body
         speed = math.hypot(vx, vy)
         target = (0.0, 0.0, 0.0)
-        if self.supervisor.may_drive:
+        if self._pause_action is not None and speed < DRIVING_SPEED_M_S:
+            self._pause_action.action_status = ActionStatus.FINISHED  # standing: the pause is in effect
+            self._pause_action = None
+            ex.events += 1
+        if self.supervisor.may_drive and not self._paused:
             self._traverse_reached_nodes(x, y, yaw, speed, now_us)
             # A travelling lift keeps the vehicle standing even without a blocking action (a cancelled pick).
             if not ex.blocking and not (self.lift is not None and self.lift.moving()):
@@ -413,6 +420,18 @@ class OnboardComputer:
                 except (KeyError, TypeError, ValueError):
                     state.action_status = ActionStatus.FAILED
                     state.result_description = "initPosition needs numeric x, y and theta"
+            elif action.action_type == actions.START_PAUSE:
+                # RUNNING until the vehicle stands (the motion layer brings it to rest at its own limits).
+                self._paused = True
+                state.action_status = ActionStatus.RUNNING
+                self._pause_action = state
+            elif action.action_type == actions.STOP_PAUSE:
+                if self._pause_action is not None:  # the pause ends before it took effect
+                    self._pause_action.action_status = ActionStatus.FINISHED
+                    self._pause_action = None
+                if not self._paused:
+                    state.result_description = "the vehicle was not paused"
+                self._paused = False
             elif action.action_type == actions.RESUME:
                 refused = self.supervisor.request_resume()
                 if refused is not None:
@@ -483,7 +502,7 @@ class OnboardComputer:
             battery_state=battery, operating_mode=mode,
             errors=self.errors() if errors is None else errors,
             safety_state=SafetyState(self.supervisor.e_stop_field(), self.field_latch.stopping),
-            agv_position=self._position(), velocity=self._velocity(), loads=self._loads(), paused=False,
+            agv_position=self._position(), velocity=self._velocity(), loads=self._loads(), paused=self._paused,
             distance_since_last_node=round(self._distance_since_node_m, 3),
             # The rate groups' timing and the estimator's counters, in the first state of every 10 s
             # (decision 33).

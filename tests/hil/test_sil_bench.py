@@ -3,6 +3,7 @@ foundation must handle (a malformed order, a drive that falls silent, a fleet ma
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import threading
@@ -23,6 +24,7 @@ from interfaces.vda5050 import (
     Action,
     InstantActions,
     Topic,
+    actions,
     encode,
     parse_topic_key,
     topic_key,
@@ -264,3 +266,44 @@ def test_an_estop_stops_the_vehicle_until_release_and_resume_then_the_order_goes
     _run_until(bench, lambda: bench.tasks_done() == 2, 60.0)
     task = next(t for t in bench.fleet.tasks() if t.vehicle == "agv1")
     assert task.order_id == order_id and task.attempts == 0
+
+
+def test_a_paused_vehicle_stops_keeps_its_order_past_the_order_timeout_and_drives_on(tmp_path: Path) -> None:
+    """VDA 5050 startPause / stopPause, sent by the fleet manager: the vehicle comes to rest at its own
+    limits (the action RUNNING until it stands, then FINISHED), reports paused, and the fleet does not
+    count the pause toward its order timeout; after stopPause the order goes on and the task is done.
+    (One vehicle: a second one waiting behind the paused one would time out, rightly.)"""
+    smoke = load_scenario(SMOKE)
+    bench = SilBench(dataclasses.replace(smoke, agvs=smoke.agvs[:1]), db_path=tmp_path / "fleet.sqlite")
+    try:
+        _pause_and_drive_on(bench)
+    finally:
+        bench.close()
+
+
+def _pause_and_drive_on(bench: SilBench) -> None:
+    rig = bench.agvs[0]
+    body, computer = rig.firmware.body, rig.computer
+    bench.fleet.config = dataclasses.replace(bench.fleet.config, order_timeout_s=25.0)
+    _run_until(bench, lambda: math.hypot(*body.velocity_world) > 0.5, 15.0)
+    order_id = computer.executor.order_id
+    pause_id = bench.fleet.send_instant_action("agv1", actions.START_PAUSE)
+    _run_until(bench, lambda: computer.build_state().paused is True, 0.5)
+    pause = next(a for a in computer.build_state().action_states if a.action_id == pause_id)
+    assert pause.action_status == "RUNNING"  # still slowing down
+    _run_until(bench, lambda: math.hypot(*body.velocity_world) < 0.01, 5.0)
+    _run_until(bench, lambda: next(a for a in computer.build_state().action_states
+                                   if a.action_id == pause_id).action_status == "FINISHED", 1.0)
+    standing = (body.x_m, body.y_m)
+    bench.scheduler.run_until(bench.clock.now_us() + 30_000_000)  # paused longer than the order timeout
+    assert math.dist(standing, (body.x_m, body.y_m)) < 0.01
+    assert computer.supervisor.mode == "AUTO" and computer.executor.order_id == order_id
+    paused_task = next(t for t in bench.fleet.tasks() if t.order_id == order_id)
+    assert paused_task.attempts == 0 and paused_task.vehicle == "agv1"  # not given up while paused
+    stop_id = bench.fleet.send_instant_action("agv1", actions.STOP_PAUSE)
+    _run_until(bench, lambda: math.hypot(*body.velocity_world) > 0.3, 5.0)
+    assert next(a for a in computer.build_state().action_states if a.action_id == stop_id).action_status == "FINISHED"
+    assert computer.build_state().paused is False
+    _run_until(bench, lambda: any(t.order_id == order_id and t.state == TaskState.DONE for t in bench.fleet.tasks()),
+               60.0)
+    assert next(t for t in bench.fleet.tasks() if t.order_id == order_id).attempts == 0

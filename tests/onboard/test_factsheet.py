@@ -35,14 +35,15 @@ def test_validates_against_the_official_schema(factsheet: Factsheet) -> None:
 def test_declares_the_supported_actions_and_their_scopes(factsheet: Factsheet) -> None:
     declared = {a.action_type: a for a in factsheet.protocol_features.agv_actions}
     assert set(declared) == {actions.PICK, actions.DROP, actions.CANCEL_ORDER, actions.INIT_POSITION,
-                             actions.STATE_REQUEST, actions.FACTSHEET_REQUEST, actions.RESUME}
+                             actions.STATE_REQUEST, actions.FACTSHEET_REQUEST, actions.RESUME,
+                             actions.START_PAUSE, actions.STOP_PAUSE}
     assert set(declared) >= {"pick", "drop", "cancelOrder", "initPosition", "stateRequest", "factsheetRequest"}
     for node_action in (actions.PICK, actions.DROP):
         assert declared[node_action].action_scopes == ["NODE"]
         (duration,) = declared[node_action].action_parameters
         assert (duration.key, duration.value_data_type, duration.is_optional) == ("duration", "FLOAT", True)
     for instant in (actions.CANCEL_ORDER, actions.INIT_POSITION, actions.STATE_REQUEST, actions.FACTSHEET_REQUEST,
-                    actions.RESUME):
+                    actions.RESUME, actions.START_PAUSE, actions.STOP_PAUSE):
         assert declared[instant].action_scopes == ["INSTANT"]
     assert [p.key for p in declared[actions.INIT_POSITION].action_parameters] == [
         "x", "y", "theta", "mapId", "lastNodeId"]
