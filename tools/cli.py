@@ -81,6 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
     dispatch.add_argument("--jobs", type=int, default=2, help="worker processes over instances (default 2)")
     dispatch.add_argument("--json", type=Path, default=Path("bench/results/dispatch_eval.json"), help="raw results")
     dispatch.add_argument("--no-benchmarks-md", action="store_true", help="do not rewrite BENCHMARKS.md")
+    dispatch.add_argument("--id3qn", type=Path, default=Path("models/id3qn_dispatch.pt"),
+                          help="ID3QN weights evaluated (its card's evaluation section is rewritten too)")
     training = commands.add_parser("train", help="train learned components").add_subparsers(
         dest="train_command", required=True)
     tdispatch = training.add_parser("dispatch", help="train the ID3QN dispatcher on the shop-floor DES")
@@ -96,10 +98,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _train_dispatch(args: argparse.Namespace) -> int:
+    import torch
+
     from fleet_manager.dispatch import id3qn
 
     command = f"agv train dispatch --episodes {args.episodes} --seed {args.seed} --tasks {args.tasks} --out {args.out}"
-    id3qn.torch.set_num_threads(1)
+    torch.set_num_threads(1)  # the 2 cores: one for the DES and the learner, one for the rest
 
     def progress(log: id3qn.EpisodeLog) -> None:
         print(f"  episode {log.episode}/{args.episodes} (q {log.q}, lambda {log.lambda_s:.0f}) return "
@@ -127,12 +131,14 @@ def _eval_dispatch(args: argparse.Namespace) -> int:
     import time
 
     from fleet_manager.dispatch.evaluate import format_tables, run_table, summarize
+    from fleet_manager.dispatch.id3qn import update_card_evaluation
     from tools.benchmarks_md import write_section
 
     command = f"agv eval dispatch --instances {args.instances} --tasks {args.tasks} --jobs {args.jobs}"
     t0 = time.perf_counter()
     results = run_table(args.instances, args.tasks, args.jobs,
-                        lambda done, total: print(f"  instance {done}/{total}", end="\r", flush=True))
+                        lambda done, total: print(f"  instance {done}/{total}", end="\r", flush=True),
+                        id3qn_weights=args.id3qn)
     wall_s = time.perf_counter() - t0
     rows = summarize(results)
     tables = format_tables(rows)
@@ -145,11 +151,15 @@ def _eval_dispatch(args: argparse.Namespace) -> int:
             f"Command: `.venv/bin/{command}` (wall time {wall_s:.1f} s on this machine; raw: `{args.json}`).",
             "Discrete-event model of seed 000's shop floor (`fleet_manager/dispatch/`; docs/decisions.md, 'Dispatch",
             "model of seed 000', for what the paper leaves open: layout, df = 3, initial SoC). Mean and std over the",
-            f"{args.instances} instances of {args.tasks} tasks; each strategy runs on the same tasks. ID3QN is not",
-            "trained yet: its column is empty. The paper's figures come from its Unity twin (A* paths, collision",
+            f"{args.instances} instances of {args.tasks} tasks; each strategy runs on the same tasks. ID3QN runs",
+            f"the shipped weights `{args.id3qn}` (card: `{args.id3qn.with_suffix('.md')}`; decision 43), greedy,",
+            "no training here. The paper's figures come from its Unity twin (A* paths, collision",
             "avoidance, PID motion): compare the ordering of the strategies, not the values.",
             "", tables])
         print(f"updated {write_section('dispatch-eval', 'Dispatch strategies (seed 000, Tables 6-7)', body)}")
+    card_body = f"Command: `.venv/bin/{command}` (wall time {wall_s:.1f} s), from BENCHMARKS.md:\n\n{tables}"
+    if args.instances == 10 and args.tasks == 500 and update_card_evaluation(args.id3qn.with_suffix(".md"), card_body):
+        print(f"updated {args.id3qn.with_suffix('.md')}")
     return 0
 
 

@@ -2,5 +2,5 @@
 
 `shop_floor` holds the paper's layout and parameters, `energy` its energy model and state-of-charge
 prediction, `des` the simulator, `strategies` the DispatchStrategy protocol and the heuristics,
-`evaluate` the scenario table of `agv eval dispatch`.
+`id3qn` the learned dispatcher (`agv train dispatch`), `evaluate` the scenario table of `agv eval dispatch`.
 """

@@ -7,10 +7,13 @@ import statistics
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
 
 from fleet_manager.dispatch.des import Simulator, instance
+from fleet_manager.dispatch.id3qn import DEFAULT_WEIGHTS, Id3qnStrategy
 from fleet_manager.dispatch.shop_floor import PAPER_SHOP_FLOOR, SCENARIOS, ShopFloor
-from fleet_manager.dispatch.strategies import STRATEGIES
+from fleet_manager.dispatch.strategies import STRATEGIES, DispatchStrategy
 
 # Seed 000, Tables 6 and 7: (mean, std) of tardiness and unloaded-travel energy, MIWT and ID3QN.
 PAPER_TARDINESS: dict[tuple[int, float], dict[str, tuple[float, float]]] = {
@@ -35,7 +38,7 @@ PAPER_ENERGY: dict[tuple[int, float], dict[str, tuple[float, float]]] = {
     (5, 100.0): {"miwt": (598.87, 11.25), "id3qn": (487.37, 12.27)},
     (5, 120.0): {"miwt": (596.07, 8.34), "id3qn": (493.52, 11.26)},
 }
-COLUMNS = ("nearest", "miwt", "batch", "id3qn")  # id3qn: not trained yet, its column stays empty
+COLUMNS = ("nearest", "miwt", "batch", "id3qn")
 LABELS = {"nearest": "nearest idle", "miwt": "MIWT", "batch": "batch (LSA)", "id3qn": "ID3QN"}
 
 
@@ -52,25 +55,38 @@ class InstanceResult:
     min_soc: float
 
 
-def run_instance(q: int, lambda_s: float, index: int, n_tasks: int,
-                 shop: ShopFloor = PAPER_SHOP_FLOOR) -> list[InstanceResult]:
-    """Every registered strategy on one instance (the same tasks and initial SoC for each)."""
+@cache
+def _id3qn(weights: Path) -> Id3qnStrategy:
+    """One loaded network per process and weights file (inference only: the strategy keeps no state)."""
+    return Id3qnStrategy(weights)
+
+
+def run_instance(q: int, lambda_s: float, index: int, n_tasks: int, shop: ShopFloor = PAPER_SHOP_FLOOR,
+                 id3qn_weights: Path | None = DEFAULT_WEIGHTS) -> list[InstanceResult]:
+    """Every registered strategy, and ID3QN with the given weights (None: left out), on one instance (the same
+    tasks and initial SoC for each)."""
     tasks, soc = instance(shop, q, lambda_s, index, n_tasks)
+    strategies: dict[str, DispatchStrategy] = {name: cls() for name, cls in STRATEGIES.items()}
+    if id3qn_weights is not None:
+        strategies["id3qn"] = _id3qn(id3qn_weights)
     out = []
-    for name, cls in STRATEGIES.items():
-        r = Simulator(shop, tasks, soc).run(cls())
+    for name, strategy in strategies.items():
+        r = Simulator(shop, tasks, soc).run(strategy)
         out.append(InstanceResult(q, lambda_s, index, name, r.mean_tardiness_s, r.mean_unloaded_as, r.swaps,
                                   r.forced_swaps, r.min_charge_as / shop.battery_capacity_as))
     return out
 
 
-def _run_unit(unit: tuple[int, float, int, int]) -> list[InstanceResult]:
-    return run_instance(*unit)
+def _run_unit(unit: tuple[int, float, int, int, Path | None]) -> list[InstanceResult]:
+    q, lam, index, n_tasks, weights = unit
+    return run_instance(q, lam, index, n_tasks, id3qn_weights=weights)
 
 
-def run_table(instances: int, n_tasks: int, jobs: int = 1,
-              progress: Callable[[int, int], None] | None = None) -> list[InstanceResult]:
-    units = [(q, lam, i, n_tasks) for q, lam in SCENARIOS for i in range(instances)]
+def run_table(instances: int, n_tasks: int, jobs: int = 1, progress: Callable[[int, int], None] | None = None,
+              id3qn_weights: Path | None = DEFAULT_WEIGHTS) -> list[InstanceResult]:
+    if id3qn_weights is not None:
+        _id3qn(id3qn_weights)  # a missing or broken weights file fails here, before any work
+    units = [(q, lam, i, n_tasks, id3qn_weights) for q, lam in SCENARIOS for i in range(instances)]
     results: list[InstanceResult] = []
     done = 0
     if jobs > 1:
@@ -99,7 +115,7 @@ def summarize(results: list[InstanceResult]) -> list[dict[str, object]]:
     rows: list[dict[str, object]] = []
     for q, lam in SCENARIOS:
         per: dict[str, object] = {}
-        for name in STRATEGIES:
+        for name in COLUMNS:
             mine = [r for r in results if (r.q, r.lambda_s, r.strategy) == (q, lam, name)]
             if not mine:
                 continue

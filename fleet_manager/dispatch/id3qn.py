@@ -1,0 +1,530 @@
+"""ID3QN, seed 000's learned dispatcher: a dueling double DQN with the SimHash count bonus that picks the vehicle
+and the battery swap of a task together (the action a = {j, Y} of section 3.4.2), trained on the DES of `des`.
+
+Decision (a policy step). At every decision point the strategy walks the pending tasks oldest first (at most q
+of them) and asks the network, for each, for one action (j, Y): vehicle j, swap first or not. If j is idle the
+assignment is committed (the simulator then asks again); if j is busy the task *claims* j and waits (it is
+decided again at the next decision point), and the next task is asked with j left out. So, like batch
+assignment and unlike MIWT, a task is never queued behind a busy vehicle's work; it may wait for it.
+
+State (what `encode` builds from the FloorView, all scaled to O(1)):
+  global g (GLOBAL_DIM = 6): slack of the task to its due date / 300 s, its loaded distance / 50 m, payload /
+  1000 kg, pending tasks / 10, the swap station's booked time from now / 120 s, q / MAX_AGVS;
+  per action f (ACTION_DIM = 10, MAX_AGVS x 2 slots, slot 2 j + Y): present, idle, time-to-free / 100 s, SoC
+  when free, Y, and from the exact plan preview of (j, Y): tardiness / 100 s, time to the pick point / 100 s,
+  unloaded distance / 50 m, SoC after the task, time to completion / 300 s.
+Mask: a slot is valid when vehicle j exists (j < q), is not claimed by an older task at this decision point,
+and, for Y = 0, the plan keeps the SoC threshold (constraint 6); a swap is always valid. Masked actions are
+never picked, neither greedily nor when exploring.
+
+Network (dueling, one model for q = 3, 4, 5): the advantage A(s, a) = MLP([g, f_a]) is one scorer shared by
+all slots (so vehicles are interchangeable and absent ones cost nothing), the value V(s) = MLP([g, mean of the
+valid f_a]); Q = V + A - mean over valid a of A.
+
+Reward: the paper's per dispatch (+20 on time without swap, +10 with, 0 late without, -10 late with; the -20
+case of a threshold breach is masked away), divided by 20, plus a shaping term -min(tardiness, 600 s) / 60 s
+(the paper's reward is blind to how late; our tardiness is mostly tens of seconds). It is paid as it becomes
+known: a claim of a busy vehicle is paid the reward of the previewed plan on it, a later step on the same task
+the difference, so the rewards of one task sum to the reward of the plan carried out. During training the
+SimHash bonus beta / sqrt(n(phi(s))) is added, phi = sign(P s) with a fixed Gaussian P of HASH_BITS rows.
+
+Learning: double DQN targets r + gamma Q_target(s', argmax_a' Q(s', a')), Huber loss, Adam, uniform replay,
+epsilon-greedy over the valid actions (linear decay), target network copied every `target_update` updates.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from matplotlib.figure import Figure
+from torch import nn
+
+from fleet_manager.dispatch.des import Simulator, generate_tasks
+from fleet_manager.dispatch.model import Assignment, FloorView, Plan, Task
+from fleet_manager.dispatch.shop_floor import PAPER_SHOP_FLOOR, SCENARIOS, ShopFloor
+
+MAX_AGVS = 5
+N_ACTIONS = 2 * MAX_AGVS
+GLOBAL_DIM = 6
+ACTION_DIM = 10
+HASH_BITS = 20
+FORMAT_VERSION = 1
+DEFAULT_WEIGHTS = Path(__file__).resolve().parents[2] / "models" / "id3qn_dispatch.pt"
+TRAIN_SEED_BASE = 6100  # training and validation streams, disjoint from the evaluation's (des.SEED_BASE)
+
+
+class WeightsError(ValueError):
+    """The weights file is missing, unreadable or does not fit the network."""
+
+
+@dataclass(frozen=True, slots=True)
+class State:
+    global_features: np.ndarray  # (GLOBAL_DIM,)
+    action_features: np.ndarray  # (N_ACTIONS, ACTION_DIM)
+    mask: np.ndarray  # (N_ACTIONS,) bool
+
+
+def action_slot(agv_id: int, swap: bool) -> int:
+    return 2 * agv_id + int(swap)
+
+
+def slot_action(slot: int) -> tuple[int, bool]:
+    return slot // 2, bool(slot % 2)
+
+
+def encode(view: FloorView, task: Task, claimed: frozenset[int] = frozenset()) -> tuple[State, dict[int, Plan]]:
+    """The state of one policy step (module docstring) and the previewed plan of every valid slot."""
+    shop, now = view.shop, view.now_s
+    if len(view.agvs) > MAX_AGVS:
+        raise ValueError(f"ID3QN is built for at most {MAX_AGVS} vehicles, the floor has {len(view.agvs)}")
+    cap = shop.battery_capacity_as
+    backlog_s = max((end for _, end in view.swap_bookings), default=now) - now
+    g = np.array([(task.due_s - now) / 300.0, shop.distances_m[task.pick][task.drop] / 50.0,
+                  task.payload_kg / 1000.0, min(len(view.pending), 50) / 10.0, max(backlog_s, 0.0) / 120.0,
+                  len(view.agvs) / MAX_AGVS], dtype=np.float32)
+    f = np.zeros((N_ACTIONS, ACTION_DIM), dtype=np.float32)
+    mask = np.zeros(N_ACTIONS, dtype=bool)
+    plans: dict[int, Plan] = {}
+    for agv in view.agvs:
+        free_s = max(0.0, agv.busy_until_s - now)
+        for swap in (False, True):
+            slot = action_slot(agv.agv_id, swap)
+            p = view.preview(agv, task, swap)
+            f[slot] = (1.0, float(free_s == 0.0), free_s / 100.0, agv.soc, float(swap),
+                       min(p.tardiness_s, 1000.0) / 100.0, (p.pick_arrival_s - now) / 100.0, p.unloaded_m / 50.0,
+                       p.charge_after_as / cap, (p.completion_s - now) / 300.0)
+            if agv.agv_id not in claimed and p.feasible:
+                mask[slot] = True
+                plans[slot] = p
+    return State(g, f, mask), plans
+
+
+def paper_reward(plan: Plan) -> float:
+    """Seed 000's reward of a dispatch (the threshold case, -20, never reaches a plan: it is masked)."""
+    on_time = plan.tardiness_s <= 0.0
+    if not plan.feasible:
+        return -20.0
+    if plan.swap:
+        return 10.0 if on_time else -10.0
+    return 20.0 if on_time else 0.0
+
+
+def shaped_reward(plan: Plan) -> float:
+    return paper_reward(plan) / 20.0 - min(plan.tardiness_s, 600.0) / 60.0
+
+
+class DuelingQNet(nn.Module):
+    def __init__(self, hidden: int = 64) -> None:
+        super().__init__()
+        self.hidden = hidden
+        self.advantage = nn.Sequential(nn.Linear(GLOBAL_DIM + ACTION_DIM, hidden), nn.ReLU(),
+                                       nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, 1))
+        self.value = nn.Sequential(nn.Linear(GLOBAL_DIM + ACTION_DIM, hidden), nn.ReLU(), nn.Linear(hidden, 1))
+
+    def forward(self, g: torch.Tensor, f: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """g (B, G), f (B, N, F), mask (B, N) bool -> Q (B, N); masked entries are -inf."""
+        n = f.shape[1]
+        gx = g.unsqueeze(1).expand(-1, n, -1)
+        adv = self.advantage(torch.cat([gx, f], dim=2)).squeeze(2)
+        m = mask.to(f.dtype)
+        count = m.sum(dim=1, keepdim=True).clamp(min=1.0)
+        pooled = (f * m.unsqueeze(2)).sum(dim=1) / count
+        value = self.value(torch.cat([g, pooled], dim=1))
+        adv_mean = (adv * m).sum(dim=1, keepdim=True) / count
+        q: torch.Tensor = (value + adv - adv_mean).masked_fill(~mask, -math.inf)
+        return q
+
+
+def _batch(states: Sequence[State]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    return (torch.from_numpy(np.stack([s.global_features for s in states])),
+            torch.from_numpy(np.stack([s.action_features for s in states])),
+            torch.from_numpy(np.stack([s.mask for s in states])))
+
+
+@dataclass(frozen=True, slots=True)
+class Hyper:
+    """Seed 000's ID3QN settings (REFERENCE.md), and ours where it gives none (marked)."""
+
+    lr: float = 1e-4
+    gamma: float = 0.9
+    batch_size: int = 64
+    buffer_size: int = 10_000
+    target_update: int = 50
+    simhash_beta: float = 0.01
+    hash_bits: int = HASH_BITS
+    hidden: int = 64  # ours
+    eps_start: float = 1.0  # ours: linear decay over eps_decay_frac of the episodes
+    eps_end: float = 0.05
+    eps_decay_frac: float = 0.3
+    warmup_steps: int = 500  # ours: random steps before the first update
+    update_every: int = 1
+
+
+class SimHash:
+    """Count-based exploration (Tang et al. 2017): phi(s) = sign(P s) with fixed Gaussian P, counts per code."""
+
+    def __init__(self, dim: int, bits: int, seed: int) -> None:
+        self.projection = np.random.default_rng(seed).standard_normal((bits, dim)).astype(np.float32)
+        self.weights = 1 << np.arange(bits, dtype=np.int64)
+        self.counts: dict[int, int] = {}
+
+    @staticmethod
+    def flatten(state: State) -> np.ndarray:
+        return np.concatenate([state.global_features, (state.action_features * state.mask[:, None]).ravel()])
+
+    def code(self, state: State) -> int:
+        return int(((self.projection @ self.flatten(state)) > 0.0).astype(np.int64) @ self.weights)
+
+    def visit(self, state: State) -> int:
+        """Count one visit of the state's code; returns the count after it."""
+        key = self.code(state)
+        n = self.counts.get(key, 0) + 1
+        self.counts[key] = n
+        return n
+
+    def bonus(self, state: State, beta: float) -> float:
+        return beta / math.sqrt(self.visit(state))
+
+
+class ReplayBuffer:
+    def __init__(self, capacity: int, seed: int) -> None:
+        self.capacity = capacity
+        self.g = np.zeros((capacity, GLOBAL_DIM), np.float32)
+        self.f = np.zeros((capacity, N_ACTIONS, ACTION_DIM), np.float32)
+        self.m = np.zeros((capacity, N_ACTIONS), bool)
+        self.a = np.zeros(capacity, np.int64)
+        self.r = np.zeros(capacity, np.float32)
+        self.g2 = np.zeros_like(self.g)
+        self.f2 = np.zeros_like(self.f)
+        self.m2 = np.zeros_like(self.m)
+        self.done = np.zeros(capacity, np.float32)
+        self.size = self.pos = 0
+        self.rng = np.random.default_rng(seed)
+
+    def add(self, s: State, action: int, reward: float, s2: State | None) -> None:
+        i = self.pos
+        self.g[i], self.f[i], self.m[i], self.a[i], self.r[i] = (s.global_features, s.action_features, s.mask,
+                                                                 action, reward)
+        if s2 is None:  # terminal: any valid next mask keeps the target finite, done zeroes it
+            self.g2[i], self.f2[i], self.m2[i], self.done[i] = 0.0, 0.0, False, 1.0
+            self.m2[i, 0] = True
+        else:
+            self.g2[i], self.f2[i], self.m2[i], self.done[i] = s2.global_features, s2.action_features, s2.mask, 0.0
+        self.pos = (i + 1) % self.capacity
+        self.size = min(self.size + 1, self.capacity)
+
+    def sample(self, n: int) -> tuple[torch.Tensor, ...]:
+        idx = self.rng.integers(0, self.size, n)
+        return tuple(torch.from_numpy(x[idx]) for x in (self.g, self.f, self.m, self.a, self.r, self.g2, self.f2,
+                                                        self.m2, self.done))
+
+
+class Id3qnStrategy:
+    """The learned dispatcher behind the DispatchStrategy protocol (greedy, torch inference on one thread)."""
+
+    name = "id3qn"
+
+    def __init__(self, weights: Path | str | None = None, net: DuelingQNet | None = None) -> None:
+        torch.set_num_threads(1)
+        self.net = net if net is not None else load_weights(Path(weights) if weights else DEFAULT_WEIGHTS)
+        self.net.eval()
+
+    def choose(self, state: State) -> int:
+        with torch.inference_mode():
+            q = self.net(*_batch([state]))[0]
+        return int(torch.argmax(q).item())
+
+    def on_step(self, task: Task, slot: int, state: State, plan: Plan) -> None:
+        """Training hook: every policy step (the greedy strategy ignores it)."""
+
+    def assign(self, view: FloorView) -> list[Assignment]:
+        if not view.idle():
+            return []  # nothing can be committed now; the tasks are asked again when a vehicle falls idle
+        claimed: set[int] = set()
+        for task in view.pending[: len(view.agvs)]:
+            state, plans = encode(view, task, frozenset(claimed))
+            if not state.mask.any():
+                break
+            slot = self.choose(state)
+            if not state.mask[slot]:
+                raise RuntimeError(f"ID3QN picked masked action {slot}")  # cannot happen: masked Q is -inf
+            agv_id, swap = slot_action(slot)
+            self.on_step(task, slot, state, plans[slot])
+            if view.agvs[agv_id].busy_until_s <= view.now_s:
+                return [Assignment(task.task_id, agv_id, swap)]
+            claimed.add(agv_id)
+        return []
+
+
+def load_weights(path: Path) -> DuelingQNet:
+    """The network in a weights file written by `save_weights`; WeightsError naming the file otherwise."""
+    if not path.is_file():
+        raise WeightsError(f"ID3QN weights file {path} does not exist (train one with `agv train dispatch`)")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises pickle, zip and runtime errors alike for a damaged file
+        raise WeightsError(f"ID3QN weights file {path} is not a readable torch file: {exc}") from exc
+    if not isinstance(blob, dict) or "state_dict" not in blob or blob.get("format") != FORMAT_VERSION:
+        raise WeightsError(f"ID3QN weights file {path} is not an ID3QN checkpoint of format {FORMAT_VERSION}")
+    net = DuelingQNet(int(blob.get("hidden", 64)))
+    try:
+        net.load_state_dict(blob["state_dict"])
+    except (RuntimeError, KeyError, TypeError) as exc:
+        raise WeightsError(f"ID3QN weights file {path} does not fit the network "
+                           f"(global {GLOBAL_DIM}, action {ACTION_DIM} features): {exc}") from exc
+    return net
+
+
+def save_weights(net: DuelingQNet, path: Path, meta: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"format": FORMAT_VERSION, "hidden": net.hidden, "state_dict": net.state_dict(), "meta": meta}, path)
+
+
+class _Learner(Id3qnStrategy):
+    """Id3qnStrategy that explores, records transitions and learns while the simulator runs it."""
+
+    def __init__(self, hyper: Hyper, seed: int) -> None:
+        torch.manual_seed(seed)
+        super().__init__(net=DuelingQNet(hyper.hidden))
+        self.net.train()
+        self.target = DuelingQNet(hyper.hidden)
+        self.target.load_state_dict(self.net.state_dict())
+        self.opt = torch.optim.Adam(self.net.parameters(), lr=hyper.lr)
+        self.hyper = hyper
+        self.rng = np.random.default_rng(seed)
+        self.buffer = ReplayBuffer(hyper.buffer_size, seed + 1)
+        self.simhash = SimHash(GLOBAL_DIM + N_ACTIONS * ACTION_DIM, hyper.hash_bits, seed + 2)
+        self.epsilon = hyper.eps_start
+        self.steps = self.updates = 0
+        self.episode_return = 0.0
+        self.paid: dict[int, float] = {}  # per task: reward paid so far (claims pay the preview)
+        self._last: tuple[State, int, float] | None = None
+        self.losses: list[float] = []
+
+    def choose(self, state: State) -> int:
+        valid = np.flatnonzero(state.mask)
+        if self.rng.random() < self.epsilon:
+            return int(self.rng.choice(valid))
+        with torch.no_grad():
+            q = self.net(*_batch([state]))[0]
+        return int(torch.argmax(q).item())
+
+    def on_step(self, task: Task, slot: int, state: State, plan: Plan) -> None:
+        r = shaped_reward(plan)
+        paid = self.paid.get(task.task_id, 0.0)
+        self.paid[task.task_id] = r
+        reward = r - paid
+        self.episode_return += reward
+        reward += self.simhash.bonus(state, self.hyper.simhash_beta)
+        if self._last is not None:
+            s, a, rr = self._last
+            self.buffer.add(s, a, rr, state)
+        self._last = (state, slot, reward)
+        self.steps += 1
+        if self.steps >= self.hyper.warmup_steps and self.steps % self.hyper.update_every == 0:
+            self._update()
+
+    def end_episode(self) -> None:
+        if self._last is not None:
+            s, a, rr = self._last
+            self.buffer.add(s, a, rr, None)
+        self._last = None
+        self.paid.clear()
+
+    def _update(self) -> None:
+        h = self.hyper
+        g, f, m, a, r, g2, f2, m2, done = self.buffer.sample(h.batch_size)
+        q = self.net(g, f, m).gather(1, a.unsqueeze(1)).squeeze(1)
+        with torch.no_grad():
+            best = self.net(g2, f2, m2).argmax(dim=1, keepdim=True)
+            q_next = self.target(g2, f2, m2).gather(1, best).squeeze(1)
+            target = r + h.gamma * (1.0 - done) * q_next  # terminal rows hold a valid dummy next mask
+        loss = nn.functional.smooth_l1_loss(q, target)
+        self.opt.zero_grad()
+        loss.backward()  # type: ignore[no-untyped-call]
+        nn.utils.clip_grad_norm_(self.net.parameters(), 10.0)
+        self.opt.step()
+        self.updates += 1
+        self.losses.append(float(loss.item()))
+        if self.updates % h.target_update == 0:
+            self.target.load_state_dict(self.net.state_dict())
+
+
+def training_instance(shop: ShopFloor, q: int, mean_interval_s: float, index: int,
+                      n_tasks: int) -> tuple[tuple[Task, ...], tuple[float, ...]]:
+    """Like des.instance but from TRAIN_SEED_BASE streams, so no evaluation instance is trained on."""
+    tasks = generate_tasks(shop, n_tasks, mean_interval_s, (TRAIN_SEED_BASE, round(mean_interval_s), index))
+    lo, hi = shop.initial_soc_range
+    soc = np.random.default_rng((TRAIN_SEED_BASE, round(mean_interval_s), index, q)).uniform(lo, hi, q)
+    return tasks, tuple(float(s) for s in soc)
+
+
+@dataclass(slots=True)
+class EpisodeLog:
+    episode: int
+    q: int
+    lambda_s: float
+    episode_return: float
+    mean_tardiness_s: float
+    epsilon: float
+    steps: int
+
+
+@dataclass(slots=True)
+class TrainResult:
+    net: DuelingQNet
+    episodes: list[EpisodeLog] = field(default_factory=list)
+    validation: list[tuple[int, float]] = field(default_factory=list)  # (episode, mean tardiness s)
+    best_episode: int = 0
+    wall_s: float = 0.0
+    steps: int = 0
+    hyper: dict[str, Any] = field(default_factory=dict)
+
+
+VALIDATION_INDEX = 100_000  # validation instances: TRAIN_SEED_BASE streams from this index on
+
+
+def validate(net: DuelingQNet, n_tasks: int, shop: ShopFloor = PAPER_SHOP_FLOOR,
+             scenarios: Sequence[tuple[int, float]] = SCENARIOS) -> float:
+    """Mean tardiness of the greedy policy over one held-out instance per scenario."""
+    was_training = net.training
+    strategy = Id3qnStrategy(net=net)
+    out = []
+    for q, lam in scenarios:
+        tasks, soc = training_instance(shop, q, lam, VALIDATION_INDEX, n_tasks)
+        out.append(Simulator(shop, tasks, soc).run(strategy).mean_tardiness_s)
+    net.train(was_training)
+    return float(np.mean(out))
+
+
+def train(episodes: int, seed: int, n_tasks: int = 500, hyper: Hyper = Hyper(),
+          scenarios: Sequence[tuple[int, float]] = SCENARIOS, shop: ShopFloor = PAPER_SHOP_FLOOR,
+          validate_every: int = 0, validation_tasks: int = 300,
+          checkpoint: Callable[[int, DuelingQNet], None] | None = None,
+          progress: Callable[[EpisodeLog], None] | None = None) -> TrainResult:
+    """Episodes cycle through `scenarios` (one model for every q and lambda) on fresh training instances.
+    With validate_every > 0 the greedy policy is validated then and the best one is returned."""
+    t0 = time.perf_counter()
+    learner = _Learner(hyper, seed)
+    result = TrainResult(learner.net, hyper=asdict(hyper))
+    best = (math.inf, 0, {k: v.clone() for k, v in learner.net.state_dict().items()})
+    decay = max(1, round(episodes * hyper.eps_decay_frac))
+    order = np.random.default_rng(seed).permutation(len(scenarios))
+    for ep in range(episodes):
+        q, lam = scenarios[int(order[ep % len(scenarios)])]
+        learner.epsilon = max(hyper.eps_end, hyper.eps_start - (hyper.eps_start - hyper.eps_end) * ep / decay)
+        tasks, soc = training_instance(shop, q, lam, seed * 10_000 + ep, n_tasks)
+        learner.episode_return, steps0 = 0.0, learner.steps
+        sim = Simulator(shop, tasks, soc).run(learner)
+        learner.end_episode()
+        log = EpisodeLog(ep + 1, q, lam, learner.episode_return, sim.mean_tardiness_s, learner.epsilon,
+                         learner.steps - steps0)
+        result.episodes.append(log)
+        if progress:
+            progress(log)
+        if validate_every and ((ep + 1) % validate_every == 0 or ep + 1 == episodes):
+            score = validate(learner.net, validation_tasks, shop, scenarios)
+            result.validation.append((ep + 1, score))
+            if score < best[0]:
+                best = (score, ep + 1, {k: v.clone() for k, v in learner.net.state_dict().items()})
+            if checkpoint:
+                checkpoint(ep + 1, learner.net)
+    if validate_every:
+        learner.net.load_state_dict(best[2])
+        result.best_episode = best[1]
+    else:
+        result.best_episode = episodes
+    learner.net.eval()
+    result.wall_s = time.perf_counter() - t0
+    result.steps = learner.steps
+    return result
+
+
+def random_policy_return(view_tasks: tuple[Task, ...], soc: tuple[float, ...], seed: int,
+                         shop: ShopFloor = PAPER_SHOP_FLOOR) -> float:
+    """Return (shaped reward, no bonus) of a uniformly random valid policy on one instance: the baseline."""
+    learner = _Learner(Hyper(eps_start=1.0, eps_end=1.0, warmup_steps=10**12, simhash_beta=0.0), seed)
+    learner.epsilon = 1.0
+    Simulator(shop, view_tasks, soc).run(learner)
+    return learner.episode_return
+
+
+def greedy_return(net: DuelingQNet, tasks: tuple[Task, ...], soc: tuple[float, ...],
+                  shop: ShopFloor = PAPER_SHOP_FLOOR) -> float:
+    """Return (shaped reward) of the greedy policy of `net` on one instance."""
+    learner = _Learner(Hyper(eps_start=0.0, eps_end=0.0, warmup_steps=10**12, simhash_beta=0.0), 0)
+    learner.net.load_state_dict(net.state_dict())
+    learner.epsilon = 0.0
+    Simulator(shop, tasks, soc).run(learner)
+    return learner.episode_return
+
+
+CARD_EVAL_BEGIN = "<!-- id3qn-eval:begin -->"
+CARD_EVAL_END = "<!-- id3qn-eval:end -->"
+
+
+def plot_learning_curve(result: TrainResult, path: Path) -> Path:
+    eps = [e.episode for e in result.episodes]
+    fig = Figure(figsize=(7.5, 5.5))  # no pyplot: no backend state, Agg via savefig
+    ax1, ax2 = fig.subplots(2, 1, sharex=True)
+    ax1.plot(eps, [e.episode_return for e in result.episodes], ".", ms=3, label="episode return (shaped)")
+    ax1.set_ylabel("return")
+    ax1.legend(loc="lower right")
+    ax2.plot(eps, [e.mean_tardiness_s for e in result.episodes], ".", ms=3, label="training episode (exploring)")
+    if result.validation:
+        ve, vs = zip(*result.validation, strict=True)
+        ax2.plot(ve, vs, "o-", label="validation, greedy (9 held-out instances)")
+    ax2.set_yscale("log")
+    ax2.set_xlabel("episode")
+    ax2.set_ylabel("mean tardiness, s")
+    ax2.legend(loc="upper right")
+    fig.suptitle("ID3QN dispatch training (agv train dispatch)")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def write_card(path: Path, result: TrainResult, command: str, seed: int, episodes: int, n_tasks: int) -> Path:
+    """The model card; its evaluation section is filled by `agv eval dispatch` (update_card_evaluation)."""
+    h = result.hyper
+    val = ", ".join(f"{e}: {s:.2f}" for e, s in result.validation)
+    text = "\n".join([
+        "# ID3QN dispatcher (`id3qn_dispatch.pt`)", "",
+        "Dueling double DQN with the SimHash count bonus that picks vehicle and battery swap of a task together",
+        "(seed 000, section 3.4; design in `fleet_manager/dispatch/id3qn.py`, decision 43). One model for the",
+        "nine scenarios (q = 3, 4, 5 vehicles; lambda = 80, 100, 120 s).", "",
+        "## Training", "",
+        f"- Command: `.venv/bin/{command}`",
+        f"- Environment: `fleet_manager/dispatch` DES (decision 38), weights format {FORMAT_VERSION}, "
+        f"torch {torch.__version__}, {n_tasks} tasks per episode",
+        f"- Episodes: {episodes} (scenarios cycled in a seeded order, fresh instances from stream "
+        f"{TRAIN_SEED_BASE}, disjoint from the evaluation's), {result.steps} policy steps",
+        f"- Seed: {seed}; wall time {result.wall_s:.0f} s on 2 CPU cores (one torch thread)",
+        f"- Shipped: the greedy policy validated best (episode {result.best_episode}); validation mean "
+        f"tardiness by episode (s): {val}",
+        "- Hyper-parameters: " + ", ".join(f"{k} {v}" for k, v in h.items()),
+        "- Learning curve: `docs/figures/id3qn_learning_curve.png`", "",
+        "## Evaluation", "", CARD_EVAL_BEGIN, "(run `agv eval dispatch`)", CARD_EVAL_END, ""])
+    path.write_text(text)
+    return path
+
+
+def update_card_evaluation(path: Path, body: str) -> bool:
+    """Replace the card's evaluation section; False when there is no card with the markers."""
+    if not path.is_file():
+        return False
+    text = path.read_text()
+    if CARD_EVAL_BEGIN not in text or CARD_EVAL_END not in text:
+        return False
+    head, rest = text.split(CARD_EVAL_BEGIN, 1)
+    _, tail = rest.split(CARD_EVAL_END, 1)
+    path.write_text(f"{head}{CARD_EVAL_BEGIN}\n{body}\n{CARD_EVAL_END}{tail}")
+    return True
