@@ -180,9 +180,25 @@ class BmsNode(_PeriodicFrameNode):
         self.sag_v = 0.0  # injected: a weak cell lowers the open-circuit voltage
         self.extra_resistance_ohm = 0.0  # injected: a corroded connector, a cell with high resistance
         self.voltage_v = self._ocv()
+        self.pack_serial = "pack-0"
+        self.swaps = 0
         dt_s = self.period_us * 1e-6
         self._rc_decay = math.exp(-dt_s / spec.polarisation_time_constant_s)
         self._thermal_decay = math.exp(-dt_s / (spec.heat_capacity_j_k * spec.thermal_resistance_k_w))
+
+    def swap_battery(self, serial: str, soc: float = 1.0) -> None:
+        """A swap station exchanged the pack: from now on this BMS reports the new pack (its own SoC, rested,
+        at ambient temperature, without the old pack's injected sag). What the vehicle drew stays counted."""
+        if not 0.0 <= soc <= 1.0:
+            raise ValueError(f"state of charge {soc} is not within 0..1")
+        self.pack_serial = serial
+        self.soc = soc
+        self.polarisation_v = 0.0
+        self.temperature_c = self.ambient_c
+        self.sag_v = 0.0
+        self.extra_resistance_ohm = 0.0
+        self.voltage_v = self._ocv()
+        self.swaps += 1
 
     def inject_sag(self, voltage_drop_v: float = 0.0, extra_resistance_ohm: float = 0.0) -> None:
         """Battery sag until the next call: the open-circuit voltage `voltage_drop_v` lower and the series

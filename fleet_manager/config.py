@@ -19,7 +19,25 @@ FLEET_FIELDS = {
     "state_timeout_s",
     "order_ack_timeout_s",
     "max_attempts",
+    "soc_threshold",
+    "standby_current_a",
+    "swap_reserve_s",
+    "vehicle_mass_kg",
+    "battery_capacity_ah",
+    "payload_kg",
+    "swap_stations",
 }
+STATION_FIELDS = {"node", "capacity", "swap_time_s"}
+DEFAULT_SWAP_TIME_S = 120.0  # seed 000's Table 4
+
+
+@dataclass(frozen=True)
+class SwapStationSpec:
+    """A battery swap station at a graph node: `capacity` swaps at once, each `swap_time_s` long."""
+
+    node_id: str
+    capacity: int = 1
+    swap_time_s: float = DEFAULT_SWAP_TIME_S
 
 
 @dataclass(frozen=True)
@@ -31,6 +49,17 @@ class FleetConfig:
     state_timeout_s: float = 5.0  # a vehicle whose last state is older gets no new order
     order_ack_timeout_s: float = 5.0  # an order the vehicle's states do not show by then was lost
     max_attempts: int = 3  # orders per task before it is marked FAILED
+    # Battery (decision 'Battery swaps in the fleet'): no vehicle goes below soc_threshold. The paper's 0.05
+    # leaves a warehouse vehicle no margin for a detour or a queue at the station; 0.2 is the usual floor.
+    soc_threshold: float = 0.2
+    # The paper's energy model draws nothing at rest; this vehicle's electronics draw its idle power (MX-1:
+    # 60 W at 48 V), so every prediction adds this current over the time the task or wait takes.
+    standby_current_a: float = 1.25
+    swap_reserve_s: float = 300.0  # standby kept in hand at the station: a queue of two swaps and the trip
+    vehicle_mass_kg: float = 120.0  # Ws of eq. (17), the MX-1
+    battery_capacity_ah: float = 40.0
+    payload_kg: float = 40.0  # w of eq. (17) for a task (a tote rack; tasks carry no weight of their own)
+    swap_stations: tuple[SwapStationSpec, ...] = ()
 
 
 def fleet_config_from_fields(f: Fields) -> FleetConfig:
@@ -45,7 +74,26 @@ def fleet_config_from_fields(f: Fields) -> FleetConfig:
         state_timeout_s=f.positive("state_timeout_s", defaults.state_timeout_s),
         order_ack_timeout_s=f.positive("order_ack_timeout_s", defaults.order_ack_timeout_s),
         max_attempts=f.integer("max_attempts", defaults.max_attempts, min_value=1),
+        soc_threshold=f.number("soc_threshold", defaults.soc_threshold, min_value=0.0, max_value=0.9),
+        standby_current_a=f.number("standby_current_a", defaults.standby_current_a, min_value=0.0),
+        swap_reserve_s=f.number("swap_reserve_s", defaults.swap_reserve_s, min_value=0.0),
+        vehicle_mass_kg=f.positive("vehicle_mass_kg", defaults.vehicle_mass_kg),
+        battery_capacity_ah=f.positive("battery_capacity_ah", defaults.battery_capacity_ah),
+        payload_kg=f.number("payload_kg", defaults.payload_kg, min_value=0.0),
+        swap_stations=_swap_stations(f),
     )
+
+
+def _swap_stations(f: Fields) -> tuple[SwapStationSpec, ...]:
+    stations: list[SwapStationSpec] = []
+    for s in f.mappings("swap_stations", default=[]):
+        s.reject_unknown(STATION_FIELDS)
+        node = s.string("node")
+        if any(st.node_id == node for st in stations):
+            raise s.error("node", "a node no other swap station uses", node)
+        stations.append(SwapStationSpec(node, s.integer("capacity", 1, min_value=1),
+                                        s.positive("swap_time_s", DEFAULT_SWAP_TIME_S)))
+    return tuple(stations)
 
 
 def load_fleet_config(path: Path) -> tuple[FleetConfig, dict[str, Any]]:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
+from fleet_manager.battery import BatteryPlanner, StationQueue
 from fleet_manager.config import FleetConfig, load_fleet_config
 from fleet_manager.dispatcher import DISPATCHERS
 from fleet_manager.graph import RoadGraph
@@ -17,8 +18,10 @@ from fleet_manager.order_builder import (
     build_cancel_order,
     build_instant_action,
     build_order,
+    build_swap_order,
     drop_action_id,
     pick_action_id,
+    swap_action_id,
 )
 from fleet_manager.task_store import TaskRecord, TaskState, TaskStore
 from fleet_manager.traffic import ReservationConflictError, ReservationTable
@@ -55,6 +58,10 @@ STAT_KEYS = (
     "ignored_messages",
     "reservation_conflicts",
     "tasks_recovered",
+    "swaps_requested",
+    "swaps_done",
+    "swaps_failed",
+    "tasks_refused_for_battery",
 )
 
 _US_PER_S = 1_000_000
@@ -84,6 +91,17 @@ class _OrderInFlight:
         return now_us - self.started_us - self.paused_us - ongoing
 
 
+@dataclass
+class _Swap:
+    """A vehicle booked at a swap station: queued, then on its way and swapping once `order_id` is set."""
+
+    vehicle: str
+    station: str  # node id
+    order_id: str | None = None
+    started_us: int = 0
+    acknowledged: bool = False
+
+
 class FleetManager:
     def __init__(
         self,
@@ -104,6 +122,10 @@ class FleetManager:
         self.tracker = VehicleTracker(config.manufacturer_filter)
         self.reservations = ReservationTable()
         self.dispatcher = DISPATCHERS[config.dispatcher]()
+        self.battery = BatteryPlanner(config, self.graph)
+        self._stations = {st.node_id: StationQueue(st) for st in config.swap_stations}
+        self._swaps: dict[str, _Swap] = {}  # vehicle -> its booking (in memory: a restart forgets the queue)
+        self._battery_logged: set[str] = set()  # vehicles whose "no station" was logged
         self.stats: dict[str, int] = dict.fromkeys(STAT_KEYS, 0)
         self._header_ids: dict[str, HeaderIds] = {}
         self._outlets: dict[str, Outlet] = {}
@@ -176,6 +198,8 @@ class FleetManager:
         self._receive(now_us)
         for order in sorted(self._in_flight.values(), key=lambda o: o.seq):
             self._follow(order, now_us)
+        for vehicle in sorted(self._swaps):
+            self._follow_swap(self._swaps[vehicle], now_us)
         self._chase_abandoned(now_us)
         self._park_vehicles()
         self._dispatch(now_us)
@@ -371,6 +395,7 @@ class FleetManager:
     def _park_vehicles(self) -> None:
         """Every vehicle without a reserved route holds the node it last reported."""
         routed = {o.vehicle for o in self._in_flight.values() if o.routed}
+        routed |= {s.vehicle for s in self._swaps.values() if s.order_id is not None}
         for view in self.tracker.vehicles():
             node = view.last_node_id
             if view.serial_number in routed or node is None or not self.graph.has_node(node):
@@ -393,7 +418,9 @@ class FleetManager:
     def _dispatch(self, now_us: int) -> None:
         if self._awaiting_recovery(now_us):
             return
-        busy = {o.vehicle for o in self._in_flight.values()}
+        self._swap_low_idle_vehicles(now_us)
+        self._send_swaps(now_us)
+        busy = {o.vehicle for o in self._in_flight.values()} | set(self._swaps)
         broken = self.store.broken()
         for task in self.store.pending():
             if task.from_node in broken or task.to_node in broken:
@@ -413,15 +440,23 @@ class FleetManager:
             ]
             if not idle:
                 return
-            vehicle = self.dispatcher.choose(task, idle, self.graph)
-            if vehicle is None:
-                continue
-            route = self._plan(task, vehicle)
-            if route is None:
-                log.debug("task %s: no free route for vehicle %s yet", task.task_id, vehicle.serial_number)
-                continue
-            self._send_order(task, vehicle, route, now_us)
-            busy.add(vehicle.serial_number)
+            # Each candidate in the dispatcher's order until one can finish the task above the battery floor;
+            # the ones that cannot go to swap first (or, without a station, wait).
+            while idle:
+                vehicle = self.dispatcher.choose(task, idle, self.graph)
+                if vehicle is None:
+                    break
+                route = self._plan(task, vehicle)
+                if route is None:
+                    log.debug("task %s: no free route for vehicle %s yet", task.task_id, vehicle.serial_number)
+                    break
+                if self._battery_allows(task, vehicle, route, now_us):
+                    self._send_order(task, vehicle, route, now_us)
+                    busy.add(vehicle.serial_number)
+                    break
+                idle = [v for v in idle if v.serial_number != vehicle.serial_number]
+                if vehicle.serial_number in self._swaps:
+                    busy.add(vehicle.serial_number)
 
     def _plan(self, task: TaskRecord, vehicle: VehicleView) -> list[str] | None:
         """Vehicle's node -> pick -> drop, both legs clear of what other vehicles hold."""
@@ -463,6 +498,151 @@ class FleetManager:
         )
         self.stats["orders_sent"] += 1
         log.info("task %s -> vehicle %s: order %s via %s", task.task_id, serial, order_id, route)
+
+    # ---------------------------------------------------------------------------------------------
+    # (d) battery: the swap decision per dispatch, station queues, swap orders
+
+    def _battery_allows(self, task: TaskRecord, vehicle: VehicleView, route: list[str], now_us: int) -> bool:
+        """Whether the vehicle finishes the task and still reaches a station above the floor (eq. 32 on the
+        route's lane lengths); if not, it is booked for a swap."""
+        state = vehicle.last_state
+        if state is None:
+            return False
+        pick = route.index(task.from_node)
+        empty_m = self.graph.path_length_m(route[: pick + 1])
+        loaded_m = self.graph.path_length_m(route[pick:])
+        forecast = self.battery.forecast(state.battery_state.battery_charge / 100.0, empty_m, loaded_m, task.to_node)
+        if forecast.ok:
+            return True
+        self.stats["tasks_refused_for_battery"] += 1
+        log.info("task %s not given to vehicle %s: SoC %.4f now, %.4f at the drop, %s at the station (floor %.4f)",
+                 task.task_id, vehicle.serial_number, forecast.soc_now, forecast.soc_at_drop,
+                 "unreachable" if forecast.soc_at_station is None else f"{forecast.soc_at_station:.4f}",
+                 forecast.floor)
+        self._request_swap(vehicle)
+        return False
+
+    def _swap_low_idle_vehicles(self, now_us: int) -> None:
+        """An idle vehicle that would reach the nearest station below the floor goes now, task or not: it
+        draws its standby current while it waits."""
+        busy = {o.vehicle for o in self._in_flight.values()} | set(self._swaps)
+        for view in self.tracker.vehicles():
+            state = view.last_state
+            if view.serial_number in busy or state is None or not self._dispatchable(view, now_us):
+                continue
+            node = view.last_node_id
+            assert node is not None  # _dispatchable
+            soc_there = self.battery.soc_at_station_from(node, state.battery_state.battery_charge / 100.0)
+            if soc_there is not None and soc_there < self.battery.floor:
+                self._request_swap(view)
+
+    def _request_swap(self, vehicle: VehicleView) -> None:
+        serial = vehicle.serial_number
+        if serial in self._swaps:
+            return
+        node = vehicle.last_node_id
+        nearest = None if node is None else self.battery.nearest_station(node)
+        if nearest is None:
+            if serial not in self._battery_logged:
+                self._battery_logged.add(serial)
+                log.warning("vehicle %s needs a battery swap and no swap station is reachable", serial)
+            return
+        station = nearest[0].node_id
+        self._stations[station].request(serial)
+        self._swaps[serial] = _Swap(serial, station)
+        self.stats["swaps_requested"] += 1
+        log.info("vehicle %s queued for a battery swap at %s", serial, station)
+
+    def _send_swaps(self, now_us: int) -> None:
+        """Swap orders for the vehicles a station admits (FIFO up to its capacity) and those admitted but
+        not yet routed (the way was blocked)."""
+        for queue in self._stations.values():
+            queue.admit()
+        for serial in sorted(self._swaps):
+            swap = self._swaps[serial]
+            if swap.order_id is not None or serial not in self._stations[swap.station].active:
+                continue
+            view = self.tracker.get(serial)
+            if view is None or not self._dispatchable(view, now_us):
+                continue
+            path = self._swap_route(serial, view.last_node_id, swap.station)
+            if path is None:
+                continue
+            order_id = f"swap-{serial}-{now_us // 1000}"
+            self.reservations.reserve_route(serial, path, self.graph.lanes_of(path))
+            order = build_swap_order(self._next_header_id(serial, Topic.ORDER), iso_timestamp(self.clock.utc()),
+                                     view.manufacturer, serial, order_id, path, self.layout,
+                                     swap_time_s=self._stations[swap.station].spec.swap_time_s,
+                                     max_speed_m_s=self.config.max_speed_m_s)
+            self._outlet(topic_key(view.manufacturer, serial, Topic.ORDER)).put(encode(order))
+            swap.order_id, swap.started_us = order_id, now_us
+            self.stats["orders_sent"] += 1
+            log.info("vehicle %s -> battery swap at %s: order %s via %s", serial, swap.station, order_id, path)
+
+    def _swap_route(self, serial: str, start: str | None, station: str) -> list[str] | None:
+        """To the station node, then on to a free neighbour: the dock is clear for the next vehicle when
+        this one is done."""
+        if start is None:
+            return None
+        nodes, lanes = self.reservations.blocked_for(serial)
+        path = self.graph.shortest_path(start, station, nodes, lanes)
+        if path is None:
+            return None
+        exits = [n for n in sorted(self.graph.neighbors(station)) if n not in nodes
+                 and self.graph.lane_id(station, n) not in lanes]
+        exits.sort(key=lambda n: n in path)  # prefer not to go back the way it came
+        return path + exits[:1]
+
+    def _follow_swap(self, swap: _Swap, now_us: int) -> None:
+        if swap.order_id is None:
+            return
+        view = self.tracker.get(swap.vehicle)
+        state = None if view is None else view.last_state
+        limit_us = (self.config.order_timeout_s + self._stations[swap.station].spec.swap_time_s) * _US_PER_S
+        if view is None or state is None:
+            if now_us - swap.started_us > limit_us:
+                self._end_swap(swap, view, "timeout")
+            return
+        ours = state.order_id == swap.order_id
+        status = _action_status(state, swap_action_id(swap.order_id)) if ours else None
+        if ours:
+            swap.acknowledged = True
+            if state.last_node_id:
+                self.reservations.release_passed(swap.vehicle, state.last_node_id)
+            if not state.node_states and status == ActionStatus.FINISHED:
+                self._end_swap(swap, view, None)
+                return
+        reason: str | None = None
+        if status == ActionStatus.FAILED:
+            reason = "batterySwap FAILED"
+        elif swap.acknowledged and not ours:
+            reason = f"vehicle dropped it for order {state.order_id!r}"
+        elif view.connection_state in _LOST_LINK or view.has_fatal_error:
+            reason = "vehicle lost"
+        elif now_us - swap.started_us > limit_us:
+            reason = "timeout"
+        elif not swap.acknowledged and now_us - swap.started_us > self.config.order_ack_timeout_s * _US_PER_S \
+                and view.last_state_us is not None and view.last_state_us > swap.started_us:
+            reason = "not acknowledged"
+        if reason is not None:
+            self._end_swap(swap, view, reason)
+
+    def _end_swap(self, swap: _Swap, view: VehicleView | None, failure: str | None) -> None:
+        del self._swaps[swap.vehicle]
+        self._stations[swap.station].release(swap.vehicle)
+        self._release(swap.vehicle, None if view is None else view.last_node_id)
+        if failure is None:
+            self.stats["swaps_done"] += 1
+            log.info("vehicle %s: battery swapped at %s (order %s)", swap.vehicle, swap.station, swap.order_id)
+            return
+        self.stats["swaps_failed"] += 1
+        log.warning("vehicle %s: battery swap order %s given up: %s", swap.vehicle, swap.order_id, failure)
+        if view is not None and swap.order_id is not None:
+            self._abandoned[swap.vehicle] = (swap.order_id, None)
+
+    def swap_bookings(self) -> dict[str, dict[str, list[str]]]:
+        """station node -> {"active": [...], "waiting": [...]} (for observers and the daemon)."""
+        return {node: {"active": list(q.active), "waiting": list(q.waiting)} for node, q in self._stations.items()}
 
     # ---------------------------------------------------------------------------------------------
     # messages out

@@ -25,6 +25,13 @@ def drop_action_id(order_id: str) -> str:
     return f"{order_id}-drop"
 
 
+BATTERY_SWAP = actions.BATTERY_SWAP  # the project's node action (interfaces/vda5050/actions.py)
+
+
+def swap_action_id(order_id: str) -> str:
+    return f"{order_id}-batterySwap"
+
+
 def _load_action(
     action_type: str, action_id: str, duration_s: float, station_type: str, load_type: str
 ) -> Action:
@@ -78,19 +85,65 @@ def build_order(
     if pick_node not in path:
         raise ValueError(f"order {order_id}: pick node {pick_node!r} is not on the path {path}")
     pick_index = path.index(pick_node)
+    stops = {pick_index: [_load_action(actions.PICK, pick_action_id(order_id), pick_duration_s, station_type,
+                                       load_type)]}
+    stops.setdefault(len(path) - 1, []).append(
+        _load_action(actions.DROP, drop_action_id(order_id), drop_duration_s, station_type, load_type))
+    return _route_order(header_id, timestamp, manufacturer, serial_number, order_id, order_update_id, path, layout,
+                        stops, max_speed_m_s, allowed_deviation_xy_m, allowed_deviation_theta_rad,
+                        pass_through_deviation_xy_m)
 
+
+def build_swap_order(
+    header_id: int,
+    timestamp: str,
+    manufacturer: str,
+    serial_number: str,
+    order_id: str,
+    path: list[str],
+    layout: Layout,
+    *,
+    swap_time_s: float,
+    max_speed_m_s: float,
+    allowed_deviation_xy_m: float = 0.05,
+    allowed_deviation_theta_rad: float = 0.1,
+    pass_through_deviation_xy_m: float = 0.3,
+) -> Order:
+    """Drive to the swap station at the end of `path` and exchange the pack there (`batterySwap`, HARD:
+    the vehicle stands docked). `duration` is the station's swap time, the vehicle's expectation."""
+    if not path:
+        raise ValueError(f"order {order_id}: empty path")
+    swap = Action(action_type=BATTERY_SWAP, action_id=swap_action_id(order_id),
+                  blocking_type=BlockingType.HARD.value,
+                  action_parameters=[ActionParameter("duration", swap_time_s)])
+    return _route_order(header_id, timestamp, manufacturer, serial_number, order_id, 0, path, layout,
+                        {len(path) - 1: [swap]}, max_speed_m_s, allowed_deviation_xy_m, allowed_deviation_theta_rad,
+                        pass_through_deviation_xy_m)
+
+
+def _route_order(
+    header_id: int,
+    timestamp: str,
+    manufacturer: str,
+    serial_number: str,
+    order_id: str,
+    order_update_id: int,
+    path: list[str],
+    layout: Layout,
+    stops: dict[int, list[Action]],
+    max_speed_m_s: float,
+    allowed_deviation_xy_m: float,
+    allowed_deviation_theta_rad: float,
+    pass_through_deviation_xy_m: float,
+) -> Order:
+    """The whole route released at once, `stops[i]` the actions at path index i."""
+    for node_id in path:
+        if node_id not in layout.nodes:
+            raise ValueError(f"order {order_id}: node {node_id!r} is not in layout {layout.name!r}")
     nodes: list[Node] = []
     for i, node_id in enumerate(path):
         graph_node = layout.nodes[node_id]
-        node_actions: list[Action] = []
-        if i == pick_index:
-            node_actions.append(
-                _load_action(actions.PICK, pick_action_id(order_id), pick_duration_s, station_type, load_type)
-            )
-        if i == len(path) - 1:
-            node_actions.append(
-                _load_action(actions.DROP, drop_action_id(order_id), drop_duration_s, station_type, load_type)
-            )
+        node_actions = stops.get(i, [])
         stop = bool(node_actions) or i == len(path) - 1
         nodes.append(
             Node(

@@ -19,6 +19,7 @@ from interfaces.vda5050 import (
     actions,
 )
 from interfaces.vehicle import WHEEL_NAMES, VehicleSpec
+from onboard.order_executor import BATTERY_SWAP
 
 MAX_LOAD_KG = 150.0
 
@@ -64,6 +65,12 @@ def build_factsheet(spec: VehicleSpec, header: tuple[int, str, str, str, str]) -
             agv_actions=[
                 AgvAction(actions.PICK, ["NODE"], "pick up a load", [duration]),
                 AgvAction(actions.DROP, ["NODE"], "put down the load", [duration]),
+                # NODE only: a station exchanges the pack, so the vehicle must stand docked at its node, where an
+                # order brings it; an instant action has no node and would leave the vehicle waiting anywhere.
+                AgvAction(BATTERY_SWAP, ["NODE"], "stand docked while the station exchanges the battery pack; "
+                          "FINISHED when the BMS reports the new pack", [
+                              AgvActionParameter("duration", "FLOAT", "the station's swap time in seconds (the "
+                                                 "vehicle gives up after it plus a grace)", is_optional=True)]),
                 AgvAction(actions.CANCEL_ORDER, ["INSTANT"], "cancel the order and stop"),
                 AgvAction(actions.START_PAUSE, ["INSTANT"], "stop driving and hold the order (actions go on)"),
                 AgvAction(actions.STOP_PAUSE, ["INSTANT"], "drive on with the order after a pause"),

@@ -34,7 +34,9 @@ from interfaces.vda5050 import (
     check_order,
 )
 
-DEFAULT_ACTION_DURATION_S = {actions.PICK: 2.0, actions.DROP: 2.0}
+BATTERY_SWAP = actions.BATTERY_SWAP  # the project's node action (interfaces/vda5050/actions.py)
+DEFAULT_SWAP_TIME_S = 120.0  # a station's swap time when the order gives none (seed 000, Table 4)
+DEFAULT_ACTION_DURATION_S = {actions.PICK: 2.0, actions.DROP: 2.0, BATTERY_SWAP: DEFAULT_SWAP_TIME_S}
 NODE_ACTIONS = frozenset(DEFAULT_ACTION_DURATION_S)
 LOAD_ACTIONS = frozenset({actions.PICK, actions.DROP})  # what a load-handling device executes
 _DONE = (ActionStatus.FINISHED, ActionStatus.FAILED)
@@ -61,6 +63,16 @@ class LoadDevice(Protocol):
     def cancel(self) -> None:
         """Forget every action begun."""
         ...
+
+
+class SwapDevice(Protocol):
+    """Watches a battery swap (onboard/battery_swap.py): ends it when the BMS reports the new pack."""
+
+    def begin(self, action_id: str, node_id: str, now_us: int, expected_s: float) -> None: ...
+
+    def step(self, now_us: int) -> list[ActionOutcome]: ...
+
+    def cancel(self) -> None: ...
 
 
 @dataclass
@@ -99,9 +111,11 @@ def within_deviation(node: Node, x_m: float, y_m: float, yaw_rad: float) -> bool
 
 
 class OrderExecutor:
-    def __init__(self, map_id: str, last_node_id: str = "", load_device: LoadDevice | None = None) -> None:
+    def __init__(self, map_id: str, last_node_id: str = "", load_device: LoadDevice | None = None,
+                 swap_device: SwapDevice | None = None) -> None:
         self.map_id = map_id
         self.load_device = load_device
+        self.swap_device = swap_device
         self.order_id = ""
         self.order_update_id = 0
         self.last_node_id = last_node_id
@@ -257,16 +271,27 @@ class OrderExecutor:
             state = self.action_states[action.action_id]
             if state.action_status is ActionStatus.WAITING:
                 state.action_status = ActionStatus.RUNNING
-                device = self.load_device if action.action_type in LOAD_ACTIONS else None
-                if device is not None:
-                    device.begin(action.action_id, action.action_type, node.node_id, now_us)
+                on_device = False
+                if action.action_type == BATTERY_SWAP:
+                    # Only the BMS can say the pack was exchanged: no timer finishes a swap.
+                    if self.swap_device is None:
+                        state.action_status = ActionStatus.FAILED
+                        state.result_description = "batterySwap: this vehicle has no battery monitor"
+                        continue
+                    self.swap_device.begin(action.action_id, node.node_id, now_us, _duration_s(action))
+                    on_device = True
+                elif action.action_type in LOAD_ACTIONS and self.load_device is not None:
+                    self.load_device.begin(action.action_id, action.action_type, node.node_id, now_us)
+                    on_device = True
                 self._running.append(_RunningAction(action, node.node_id, now_us + round(_duration_s(action) * 1e6),
-                                                    device is not None))
+                                                    on_device))
         self.events += 1
 
     def step(self, now_us: int) -> None:
         """Finish actions whose time has come, and those the load device reports ended."""
         outcomes = {o.action_id: o for o in self.load_device.step(now_us)} if self.load_device is not None else {}
+        if self.swap_device is not None:
+            outcomes.update({o.action_id: o for o in self.swap_device.step(now_us)})
         still: list[_RunningAction] = []
         for run in self._running:
             state = self.action_states[run.action.action_id]
@@ -299,6 +324,8 @@ class OrderExecutor:
         self._running = []
         if self.load_device is not None:
             self.load_device.cancel()
+        if self.swap_device is not None:
+            self.swap_device.cancel()
         self.nodes = []
         self.edges = []
         self.events += 1

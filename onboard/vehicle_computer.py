@@ -43,6 +43,7 @@ from interfaces.vda5050 import (
     actions,
 )
 from interfaces.vehicle import VehicleSpec
+from onboard.battery_swap import BatterySwapMonitor
 from onboard.can_interface import CanInterface
 from onboard.canopen_master import CanopenMaster, MasterConfig
 from onboard.ekf import EkfParams, PlanarEkf
@@ -128,7 +129,9 @@ class OnboardComputer:
         self.ekf = PlanarEkf(config.ekf, config.start_x_m, config.start_y_m, config.start_yaw_rad)
         self.profile = TwistProfile(spec.limits, rates.RATES["motion"].period_us / 1e6)
         self.follower = RouteFollower(spec.limits, config.follower)
-        self.executor = OrderExecutor(config.map_id, config.start_node_id, load_device=self.lift)
+        self.battery_swap = BatterySwapMonitor(self.sensors.bms)
+        self.executor = OrderExecutor(config.map_id, config.start_node_id, load_device=self.lift,
+                                      swap_device=self.battery_swap)
         self.supervisor = Supervisor()
         camera = spec.marker_reader
         static_map = None if config.layout is None else StaticMap.from_layout(config.layout)

@@ -17,6 +17,8 @@ FACTSHEET_REQUEST = "factsheetRequest"
 STATE_REQUEST = "stateRequest"
 # The project's own instant action (declared in the factsheet): leave ESTOP once the e-stop is released.
 RESUME = "resume"
+# The project's own node action (declared in the factsheet): stand at a swap station while it exchanges the pack.
+BATTERY_SWAP = "batterySwap"
 
 # Error types from the spec's order handling (VDA 5050 §6.6.3, §6.6.4)
 VALIDATION_ERROR = "validationError"

@@ -36,7 +36,7 @@ def test_declares_the_supported_actions_and_their_scopes(factsheet: Factsheet) -
     declared = {a.action_type: a for a in factsheet.protocol_features.agv_actions}
     assert set(declared) == {actions.PICK, actions.DROP, actions.CANCEL_ORDER, actions.INIT_POSITION,
                              actions.STATE_REQUEST, actions.FACTSHEET_REQUEST, actions.RESUME,
-                             actions.START_PAUSE, actions.STOP_PAUSE}
+                             actions.START_PAUSE, actions.STOP_PAUSE, "batterySwap"}
     assert set(declared) >= {"pick", "drop", "cancelOrder", "initPosition", "stateRequest", "factsheetRequest"}
     for node_action in (actions.PICK, actions.DROP):
         assert declared[node_action].action_scopes == ["NODE"]
