@@ -6,3 +6,7 @@ Plain node ids and lane lengths (`lane_graph.LaneGraph`, built from a `RoadGraph
 (`prioritized`), wait-for-graph deadlock detection and resolution (`deadlock`), and an independent
 conflict checker over timed paths (`validate`). Decision 39 in docs/decisions.md has the details.
 """
+
+from fleet_manager.planning.pibt import Move, Pibt, PibtResult, bridges, solve_pibt
+
+__all__ = ["Move", "Pibt", "PibtResult", "bridges", "solve_pibt"]
