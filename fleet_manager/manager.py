@@ -34,6 +34,7 @@ from interfaces.vda5050 import (
     ConnectionState,
     ErrorLevel,
     HeaderIds,
+    Order,
     State,
     Topic,
     all_vehicles_key,
@@ -65,6 +66,10 @@ STAT_KEYS = (
 )
 
 _US_PER_S = 1_000_000
+# build_swap_order's defaults: the dock takes the 5 cm of any stop; nodes passed through 0.3 m
+SWAP_DEVIATION_XY_M = 0.05
+SWAP_DEVIATION_THETA_RAD = 0.1
+PASS_THROUGH_DEVIATION_XY_M = 0.3
 DEFAULT_FLEET_CONFIG = FleetConfig()
 _LOST_LINK = frozenset({ConnectionState.CONNECTIONBROKEN.value, ConnectionState.OFFLINE.value})
 
@@ -570,14 +575,21 @@ class FleetManager:
                 continue
             order_id = f"swap-{serial}-{now_us // 1000}"
             self.reservations.reserve_route(serial, path, self.graph.lanes_of(path))
-            order = build_swap_order(self._next_header_id(serial, Topic.ORDER), iso_timestamp(self.clock.utc()),
-                                     view.manufacturer, serial, order_id, path, self.layout,
-                                     swap_time_s=self._stations[swap.station].spec.swap_time_s,
-                                     max_speed_m_s=self.config.max_speed_m_s)
+            order = self._swap_order(serial, view.manufacturer, order_id, path, swap.station)
             self._outlet(topic_key(view.manufacturer, serial, Topic.ORDER)).put(encode(order))
             swap.order_id, swap.started_us = order_id, now_us
             self.stats["orders_sent"] += 1
             log.info("vehicle %s -> battery swap at %s: order %s via %s", serial, swap.station, order_id, path)
+
+    def _swap_order(self, serial: str, manufacturer: str, order_id: str, path: list[str], station: str) -> Order:
+        """The swap on the station node, a stop, then the lane off the dock (the path's end)."""
+        spec = self._stations[station].spec
+        return build_swap_order(self._next_header_id(serial, Topic.ORDER), iso_timestamp(self.clock.utc()),
+                                manufacturer, serial, order_id, path, self.layout, swap_time_s=spec.swap_time_s,
+                                max_speed_m_s=self.config.max_speed_m_s, station_index=path.index(station),
+                                allowed_deviation_xy_m=SWAP_DEVIATION_XY_M,
+                                allowed_deviation_theta_rad=SWAP_DEVIATION_THETA_RAD,
+                                pass_through_deviation_xy_m=PASS_THROUGH_DEVIATION_XY_M)
 
     def _swap_route(self, serial: str, start: str | None, station: str) -> list[str] | None:
         """To the station node, then on to a free neighbour: the dock is clear for the next vehicle when

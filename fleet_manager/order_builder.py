@@ -105,19 +105,25 @@ def build_swap_order(
     *,
     swap_time_s: float,
     max_speed_m_s: float,
+    station_index: int | None = None,
     allowed_deviation_xy_m: float = 0.05,
     allowed_deviation_theta_rad: float = 0.1,
     pass_through_deviation_xy_m: float = 0.3,
 ) -> Order:
-    """Drive to the swap station at the end of `path` and exchange the pack there (`batterySwap`, HARD:
-    the vehicle stands docked). `duration` is the station's swap time, the vehicle's expectation."""
+    """Drive to the swap station, path[station_index] (default: the path's end), and exchange the pack
+    there (`batterySwap`, HARD: the vehicle stands docked), then drive on to the path's end (off the
+    dock, so it is clear for the next vehicle). `duration` is the station's swap time, the vehicle's
+    expectation."""
     if not path:
         raise ValueError(f"order {order_id}: empty path")
+    index = len(path) - 1 if station_index is None else station_index
+    if not 0 <= index < len(path):
+        raise ValueError(f"order {order_id}: station index {index} outside a path of {len(path)} nodes")
     swap = Action(action_type=BATTERY_SWAP, action_id=swap_action_id(order_id),
                   blocking_type=BlockingType.HARD.value,
                   action_parameters=[ActionParameter("duration", swap_time_s)])
     return _route_order(header_id, timestamp, manufacturer, serial_number, order_id, 0, path, layout,
-                        {len(path) - 1: [swap]}, max_speed_m_s, allowed_deviation_xy_m, allowed_deviation_theta_rad,
+                        {index: [swap]}, max_speed_m_s, allowed_deviation_xy_m, allowed_deviation_theta_rad,
                         pass_through_deviation_xy_m)
 
 

@@ -7,7 +7,7 @@
       seed: 7
       time_limit_s: 400
       agvs:
-        - {serial: agv1, start_node: P1}
+        - {serial: agv1, start_node: P1, initial_soc: 0.9}   # initial_soc optional: the pack's charge, 0-1
       tasks:
         - {from: A2, to: C4, release_s: 0, payload_kg: 40}
       pedestrians: {count: 5}          # optional: walkers under the social force model
@@ -15,6 +15,9 @@
       sensors: {scanner_range_noise_m: 0.02}   # optional: overrides of the vehicle file's sensor noise
       faults:                          # optional: see hil/faults.py for the catalogue
         - {at_s: 30, agv: agv1, fault: estop, duration_s: 5}
+    fleet:                             # optional, beside `scenario:`: the fleet manager's settings, read by
+      swap_stations:                   # fleet_manager/config.py as in a daemon's file
+        - {node: P2, capacity: 1, swap_time_s: 120}
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from fleet_manager.config import FleetConfig, fleet_config_from_fields
 from hil.faults import FaultSpec, parse_faults
 from interfaces.config_loading import ConfigError, Fields, load_yaml_file
 from interfaces.layout import Layout, load_layout
@@ -35,12 +39,15 @@ CAN_BITRATES_KBIT_S = (500, 1000)
 DEFAULT_CAN_BITRATE_BIT_S = 1_000_000  # each AGV's bus is timed (hil/can_bus_model.py) at this bitrate
 DEFAULT_PAYLOAD_KG = 40.0  # a full tote rack
 MAX_PEDESTRIANS = 50
+DEFAULT_INITIAL_SOC = 0.9  # the firmware BMS's default pack
+DEFAULT_FLEET = FleetConfig()
 
 
 @dataclass(frozen=True)
 class AgvPlacement:
     serial_number: str
     start_node: str
+    initial_soc: float = DEFAULT_INITIAL_SOC  # the pack's state of charge at the start, 0..1
 
 
 @dataclass(frozen=True)
@@ -67,6 +74,7 @@ class Scenario:
     can_bitrate_bit_s: int = DEFAULT_CAN_BITRATE_BIT_S
     scanner_range_noise_m: float | None = None  # None: the vehicle file's
     faults: tuple[FaultSpec, ...] = ()
+    fleet: FleetConfig = DEFAULT_FLEET  # the file's `fleet:` section (defaults when absent)
 
 
 def _resolve(value: str, base: Path, library: Path) -> Path:
@@ -87,11 +95,12 @@ def resolve_layout(value: str) -> Path:
 
 def load_scenario(path: Path = DEFAULT_SCENARIO) -> Scenario:
     root = load_yaml_file(path)
-    root.reject_unknown({"scenario"})
-    return scenario_from_fields(root.mapping("scenario"), path)
+    root.reject_unknown({"scenario", "fleet"})
+    return scenario_from_fields(root.mapping("scenario"), path, root.mapping("fleet", {}))
 
 
-def scenario_from_fields(f: Fields, path: Path) -> Scenario:
+def scenario_from_fields(f: Fields, path: Path, fleet_fields: Fields | None = None) -> Scenario:
+    """The `scenario:` section and the file's `fleet:` section (`fleet_fields`; absent: the defaults)."""
     f.reject_unknown({"name", "layout", "vehicle", "seed", "time_limit_s", "zenoh_latency_ms", "agvs", "tasks",
                       "pedestrians", "can", "sensors", "faults"})
     layout_path = _resolve(f.string("layout"), path.parent, LAYOUTS_DIR)
@@ -107,7 +116,7 @@ def scenario_from_fields(f: Fields, path: Path) -> Scenario:
     agvs: list[AgvPlacement] = []
     starts: set[str] = set()
     for a in f.mappings("agvs", min_items=1):
-        a.reject_unknown({"serial", "start_node"})
+        a.reject_unknown({"serial", "start_node", "initial_soc"})
         serial = a.string("serial")
         if not all(ch.isalnum() or ch in "_-." for ch in serial):
             raise a.error("serial", "letters, digits, '_', '-' or '.' (it is part of Zenoh keys)", serial)
@@ -119,7 +128,8 @@ def scenario_from_fields(f: Fields, path: Path) -> Scenario:
         if start in starts:
             raise a.error("start_node", "a node where no other AGV starts", start)
         starts.add(start)
-        agvs.append(AgvPlacement(serial, start))
+        agvs.append(AgvPlacement(serial, start,
+                                 a.number("initial_soc", DEFAULT_INITIAL_SOC, min_value=0.0, max_value=1.0)))
 
     tasks: list[TaskSpec] = []
     for t in f.mappings("tasks", default=[]):
@@ -149,6 +159,11 @@ def scenario_from_fields(f: Fields, path: Path) -> Scenario:
     scanner_noise = (sensors.number("scanner_range_noise_m", min_value=0.0, max_value=1.0)
                      if sensors.has("scanner_range_noise_m") else None)
     faults = parse_faults(f, tuple(a.serial_number for a in agvs), time_limit, layout.floor_size_m)
+    fleet = DEFAULT_FLEET
+    if fleet_fields is not None:
+        # The fleet manager's own loader: a scenario's section means what it means in a daemon's file.
+        fleet = fleet_config_from_fields(fleet_fields)
+        _check_swap_stations(fleet, fleet_fields, layout, starts)
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:  # already read once by load_yaml_file; this only guards a race
@@ -159,4 +174,17 @@ def scenario_from_fields(f: Fields, path: Path) -> Scenario:
         zenoh_latency_us=round(latency_ms * 1000), agvs=tuple(agvs), tasks=tuple(tasks), text=text,
         pedestrians=crowd.integer("count", 0, min_value=0, max_value=MAX_PEDESTRIANS),
         can_bitrate_bit_s=bitrate_kbit_s * 1000, scanner_range_noise_m=scanner_noise, faults=faults,
+        fleet=fleet,
     )
+
+
+def _check_swap_stations(fleet: FleetConfig, f: Fields, layout: Layout, starts: set[str]) -> None:
+    """Station nodes must be in the layout, and no AGV may start on one (a vehicle parked on the dock keeps
+    every swap order out)."""
+    stations = list(f.mappings("swap_stations", default=[]))  # parsed fine already: only for the field names
+    for station, fields in zip(fleet.swap_stations, stations, strict=True):
+        if station.node_id not in layout.nodes:
+            raise fields.error("node", f"a node of layout {layout.name}", station.node_id)
+        if station.node_id in starts:
+            raise fields.error("node", "a node where no AGV starts (a parked vehicle would block the dock)",
+                               station.node_id)

@@ -9,6 +9,7 @@ their release times; the run ends when every task is done or at the scenario's t
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tempfile
 import time
@@ -24,6 +25,7 @@ import zenoh
 
 from firmware_sim.pedestrians import Crowd
 from firmware_sim.plant import Plant
+from firmware_sim.swap_station import StationVehicle, SwapStation
 from firmware_sim.vehicle_firmware import VehicleFirmware
 from fleet_manager.manager import FleetManager
 from fleet_manager.task_store import TaskState, TaskStore
@@ -31,7 +33,7 @@ from hil.fault_injector import FaultInjector
 from hil.lockstep_can import LockstepCanChannel
 from hil.lockstep_transport import LockstepLedger, LockstepTransport, PeerLostError
 from hil.run_log import ReactionMonitor, RunLog
-from hil.scenario import Scenario
+from hil.scenario import AgvPlacement, Scenario
 from hil.scheduler import LockstepScheduler
 from hil.sim_clock import SimClock
 from interfaces import rates
@@ -79,14 +81,22 @@ class SilBench:
         fleet_session = self._open([self.fleet_endpoint, *zenoh_listen], [])
         self._fleet_session = fleet_session
         self._fleet_transport = LockstepTransport(fleet_session, self.ledger)
-        self.fleet = FleetManager(scenario.layout, TaskStore(db_path), self._fleet_transport, self.clock)
+        self.fleet = FleetManager(scenario.layout, TaskStore(db_path), self._fleet_transport, self.clock,
+                                  scenario.fleet)
         self.agvs: list[AgvRig] = []
         self.log = RunLog()
         self.monitor = ReactionMonitor(self.log, self.plant)
         seeds = np.random.SeedSequence(self.seed).spawn(len(scenario.agvs))
         run_tag = uuid.uuid4().hex[:8]  # channel names are process-global: keep two benches apart
         for placement, agv_seed in zip(scenario.agvs, seeds, strict=True):
-            self.agvs.append(self._build_agv(placement.serial_number, placement.start_node, agv_seed, run_tag))
+            self.agvs.append(self._build_agv(placement, agv_seed, run_tag))
+        # Each swap station's own controller, on the plant side: it sees the chassis on its dock, not the
+        # vehicle's computer (firmware_sim/swap_station.py).
+        fleet_of_packs = [StationVehicle(rig.serial, rig.firmware.body, rig.firmware.bms) for rig in self.agvs]
+        self.swap_stations = [
+            SwapStation(st.node_id, scenario.layout.nodes[st.node_id].x_m, scenario.layout.nodes[st.node_id].y_m,
+                        st.swap_time_s, fleet_of_packs)
+            for st in scenario.fleet.swap_stations]
         self.crowd: Crowd | None = None
         self.crowd_track: list[tuple[float, list[tuple[float, float]]]] = []  # t, every pedestrian's x, y
         walkers = scenario.pedestrians
@@ -110,15 +120,16 @@ class SilBench:
         self._sessions.append(session)
         return session
 
-    def _build_agv(self, serial: str, start_node: str, seed: np.random.SeedSequence, run_tag: str) -> AgvRig:
+    def _build_agv(self, placement: AgvPlacement, seed: np.random.SeedSequence, run_tag: str) -> AgvRig:
         sc = self.scenario
+        serial, start_node = placement.serial_number, placement.start_node
         node = sc.layout.nodes[start_node]
         body = self.plant.add_agv(serial, sc.vehicle, node.x_m, node.y_m, node.theta_rad)
         channel_name = f"{run_tag}-{serial}"
         channel = LockstepCanChannel.get(channel_name, self.clock.now_s, time_us_source=self.clock.now_us,
                                          bitrate_bit_s=sc.can_bitrate_bit_s)
         firmware = VehicleFirmware(can.Bus(interface="agv_lockstep", channel=channel_name), body, sc.vehicle, seed,
-                                   scanner_range_noise_m=sc.scanner_range_noise_m)
+                                   initial_soc=placement.initial_soc, scanner_range_noise_m=sc.scanner_range_noise_m)
         session = self._open([free_loopback_endpoint()], [self.fleet_endpoint])
         config = OnboardConfig(
             manufacturer=sc.vehicle.manufacturer, serial_number=serial, map_id=sc.layout.map_id,
@@ -175,9 +186,19 @@ class SilBench:
             for group in ("fleet_link", "wheel_loop", "estimation", "navigation", "motion"):
                 add(group, f"{rig.serial}.onboard", _runner(c, group))
             add("device_firmware", f"{rig.serial}.firmware", rig.firmware.step)
+        for station in self.swap_stations:
+            add("device_firmware", f"station.{station.node_id}", self._station_runner(station))
         add("estimation", "bench", lambda t: self.monitor.watch_onboard(self.agvs, t))
         add("physics", "plant", lambda _t: self.plant.step())
         add("physics", "bench", lambda _t: self.monitor.watch_plant())
+
+    def _station_runner(self, station: SwapStation) -> Callable[[int], None]:
+        def run(now_us: int) -> None:
+            for swap in station.step(now_us):
+                self.log.add(now_us, "plant", swap.serial, "battery_swap",
+                             f"station {station.node_id}: pack {swap.pack_serial} in (old pack at "
+                             f"{swap.soc_before * 100:.2f} %, docked {swap.dock_offset_m * 100:.1f} cm off the node)")
+        return run
 
     def crowd_for_faults(self) -> Crowd:
         if self.crowd is None:
@@ -198,7 +219,8 @@ class SilBench:
         # The old subscriptions must be gone at the vehicles before the new ones count as routed.
         self._wait_for_routes(self._route_probes(fleet_bound_only=True), matched=False, wait_s=2.0)
         self._fleet_transport = LockstepTransport(self._fleet_session, self.ledger)
-        self.fleet = FleetManager(self.scenario.layout, TaskStore(self.db_path), self._fleet_transport, self.clock)
+        self.fleet = FleetManager(self.scenario.layout, TaskStore(self.db_path), self._fleet_transport, self.clock,
+                                  self.scenario.fleet)
         self._wait_for_routes()
         return self.fleet
 
@@ -291,6 +313,7 @@ class SilBench:
                 "mode": str(c.supervisor.mode),
                 "errors": [e_.error_type for e_ in c.errors()],
                 "battery_soc_percent": round(rig.firmware.bms.soc * 100.0, 3),
+                "battery_swaps": rig.firmware.bms.swaps,
                 "energy_used_kj": round(rig.firmware.bms.energy_used_j / 1000.0, 3),
                 "payload_kg": round(rig.firmware.body.payload_kg, 3),  # on the lift at the end of the run
                 "deadline_overruns": sum(t.overruns for t in c.timers.values()),
@@ -335,6 +358,7 @@ class SilBench:
                 float(np.mean([a["can_frames_per_sim_s"] for a in per_agv.values()])), 1),
             "fleet": dict(sorted(self.fleet.stats.items())),
             "zenoh_foreign_messages_ignored": self.ledger.foreign_messages,
+            "swap_stations": {st.node_id: [dataclasses.asdict(r) for r in st.swaps] for st in self.swap_stations},
             "faults": self.injector.report(self.log),
             "pedestrians": len(self.crowd.pedestrians) if self.crowd is not None else 0,
             "pedestrian_closest_approach_m": {

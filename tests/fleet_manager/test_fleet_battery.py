@@ -15,9 +15,10 @@ from fleet_manager.config import FleetConfig, SwapStationSpec, fleet_config_from
 from fleet_manager.dispatch.energy import travel_charge_as
 from fleet_manager.graph import RoadGraph
 from fleet_manager.manager import FleetManager
-from fleet_manager.order_builder import BATTERY_SWAP
+from fleet_manager.order_builder import BATTERY_SWAP, build_swap_order
 from fleet_manager.task_store import TaskState, TaskStore
 from interfaces.config_loading import ConfigError, Fields
+from interfaces.layout import Layout
 from interfaces.vda5050 import BatteryState, State, Topic, decode
 from interfaces.zenoh_transport import ZenohTransport, free_loopback_endpoint, open_session
 
@@ -143,3 +144,28 @@ def test_an_idle_vehicle_below_the_floor_queues_and_waits_for_the_busy_station(
     run_until(manager, clock, [agv1, agv2], lambda: manager.stats["swaps_done"] == 2, timeout_s=6.0)
     assert agv1.soc_percent == agv2.soc_percent == 100.0
     run_until(manager, clock, [agv1, agv2], lambda: manager.stats["tasks_done"] == 1)
+
+
+def test_a_swap_order_puts_the_swap_on_the_station_node_and_drives_on_off_the_dock(tmp_path: Path) -> None:
+    """The station is not the path's last node (the vehicle leaves the dock afterwards): the swap action
+    must sit on the station's node, not on the exit."""
+    layout = grid_layout(tmp_path)
+    path = _a_path_of_three(layout)
+    order = build_swap_order(1, "2026-01-01T00:00:00.000Z", "acme", "agv1", "S1", path, layout,
+                             swap_time_s=120.0, max_speed_m_s=1.0, station_index=1)
+    swaps = [(n.node_id, a.action_type) for n in order.nodes for a in n.actions]
+    assert swaps == [(path[1], BATTERY_SWAP)]
+    assert order.nodes[-1].node_id == path[-1]
+    with pytest.raises(ValueError, match="station index 3"):
+        build_swap_order(1, "", "acme", "agv1", "S2", path, layout, swap_time_s=120.0, max_speed_m_s=1.0,
+                         station_index=3)
+
+
+def _a_path_of_three(layout: Layout) -> list[str]:
+    start = next(iter(layout.nodes))
+    graph = RoadGraph(layout)
+    for goal in layout.nodes:
+        path = graph.shortest_path(start, goal)
+        if path is not None and len(path) == 3:
+            return path
+    raise AssertionError("no three-node path in the layout")

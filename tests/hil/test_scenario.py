@@ -89,3 +89,47 @@ def test_two_agvs_on_one_node_are_refused(tmp_path: Path) -> None:
                         "    - {serial: agv1, start_node: P1}\n    - {serial: agv2, start_node: P1}\n")
     with pytest.raises(ConfigError, match=r"agvs\[1\].start_node'.*no other AGV starts"):
         load_scenario(write(tmp_path, text))
+
+
+FLEET = """\
+fleet:
+  soc_threshold: 0.25
+  swap_stations:
+    - {node: P2, capacity: 1, swap_time_s: 15}
+"""
+
+
+def test_the_fleet_section_and_initial_soc_load(tmp_path: Path) -> None:
+    text = GOOD.replace("start_node: P1}", "start_node: P1, initial_soc: 0.3}") + FLEET
+    s = load_scenario(write(tmp_path, text))
+    assert s.agvs[0].initial_soc == 0.3
+    assert s.fleet.soc_threshold == 0.25
+    assert [(st.node_id, st.capacity, st.swap_time_s) for st in s.fleet.swap_stations] == [("P2", 1, 15.0)]
+    plain = load_scenario(write(tmp_path, GOOD))
+    assert plain.agvs[0].initial_soc == 0.9 and plain.fleet.swap_stations == ()
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "field", "expected"),
+    [
+        ("start_node: P1}", "start_node: P1, initial_soc: 1.5}", "scenario.agvs[0].initial_soc", "a number <= 1.0"),
+        ("start_node: P1}", "start_node: P1, initial_soc: -0.1}", "scenario.agvs[0].initial_soc", "a number >= 0.0"),
+        ("start_node: P1}", "start_node: P1, initial_soc: full}", "scenario.agvs[0].initial_soc", "a finite number"),
+        ("soc_threshold: 0.25", "soc_threshold: 0.95", "fleet.soc_threshold", "a number <= 0.9"),
+        ("soc_threshold: 0.25", "soc_treshold: 0.25", "fleet.soc_treshold", "one of the known fields"),
+        ("swap_time_s: 15", "swap_time_s: 0", "fleet.swap_stations[0].swap_time_s", "a number > 0.0"),
+        ("{node: P2,", "{node: Z9,", "fleet.swap_stations[0].node", "a node of layout small_warehouse"),
+        ("{node: P2,", "{node: P1,", "fleet.swap_stations[0].node", "a node where no AGV starts"),
+    ],
+)
+def test_a_bad_fleet_field_names_the_file_and_the_field(tmp_path: Path, old: str, new: str, field: str,
+                                                       expected: str) -> None:
+    text = GOOD + FLEET
+    assert old in text
+    path = write(tmp_path, text.replace(old, new))
+    with pytest.raises(ConfigError) as err:
+        load_scenario(path)
+    message = str(err.value)
+    assert message.startswith(f"{path}: field '{field}'"), message
+    assert expected in message
+    assert err.value.field == field and err.value.source == str(path)
