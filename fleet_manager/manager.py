@@ -52,6 +52,7 @@ STAT_KEYS = (
     "orders_sent",
     "tasks_done",
     "tasks_failed",
+    "tasks_failed_with_load",  # the vehicle failed after its pick: the load is on it
     "requeued",
     "cancels_sent",
     "instant_actions_sent",
@@ -344,7 +345,16 @@ class FleetManager:
             self._abandoned[order.vehicle] = (order.order_id, None)
             self._chase_abandoned(now_us, only=order.vehicle)
         task = self.store.get(order.task_id)
-        if task is not None and task.attempts + 1 >= self.config.max_attempts:
+        state = None if view is None else view.last_state
+        if state is not None and _action_status(state, pick_action_id(order.order_id)) == ActionStatus.FINISHED:
+            # The load rides on the vehicle that failed: another one would find nothing at the pick. The
+            # task fails with the reason, for an operator to recover the load (decision 47).
+            self.store.fail(order.task_id, f"order {order.order_id}: {reason}; the load is on vehicle "
+                            f"{order.vehicle} since its pick: recover it by hand", now_us)
+            self.stats["tasks_failed"] += 1
+            self.stats["tasks_failed_with_load"] += 1
+            log.warning("task %s FAILED with its load on vehicle %s: %s", order.task_id, order.vehicle, reason)
+        elif task is not None and task.attempts + 1 >= self.config.max_attempts:
             self.store.fail(order.task_id, f"order {order.order_id}: {reason}", now_us)
             self.stats["tasks_failed"] += 1
             log.warning("task %s FAILED after %d attempt(s): %s", order.task_id, task.attempts + 1, reason)

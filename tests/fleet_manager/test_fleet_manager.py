@@ -380,6 +380,24 @@ def test_a_lost_vehicle_has_its_task_reassigned_and_done_by_another(bench: Bench
     assert manager.stats["requeued"] == 1 and manager.stats["tasks_done"] == 2
 
 
+def test_a_vehicle_lost_after_its_pick_fails_the_task_with_the_load_on_it_not_requeued(bench: Bench) -> None:
+    """The load rides on the failed vehicle: another vehicle sent to the pick would find nothing there.
+    The task fails, saying where the load is, and nothing is sent to another vehicle."""
+    agv1 = bench.add_peer("agv1", "A1")
+    agv2 = bench.add_peer("agv2", "C3")
+    manager = bench.start_manager()
+    bench.run_until(manager, lambda: _idle(manager, "agv1") and _idle(manager, "agv2"))
+    manager.submit_task("B1", "B3")
+    bench.run_until(manager, lambda: _view(manager, "agv1").order_id == "T0001-0")
+    agv1.action_status["T0001-0-pick"] = "FINISHED"  # picked up at B1, then a drive fails
+    agv1.errors = [Error("driveFault", "FATAL", "wheel drive 2 in FAULT", None, [])]
+    bench.run_until(manager, lambda: _task(manager, "T0001").state is TaskState.FAILED)
+    task = _task(manager, "T0001")
+    assert task.last_error is not None and "the load is on vehicle agv1" in task.last_error
+    assert len(agv2.orders_raw) == 0  # no order to another vehicle
+    assert manager.stats["tasks_failed_with_load"] == 1 and manager.stats["requeued"] == 0
+
+
 def test_a_broken_station_gets_no_new_work_until_repaired_even_across_a_restart(bench: Bench) -> None:
     peer = bench.add_peer("agv1", "A1")
     first = bench.start_manager()

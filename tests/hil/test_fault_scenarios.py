@@ -54,10 +54,13 @@ def _onboard(run: Run, event: str, words: str) -> bool:
                for e in run.events)
 
 
-def _fault_and_requeue(error: str) -> Check:
+def _fault_with_the_load_on_board(error: str) -> Check:
+    """The vehicle faults after its pick: the load rides on it, so the fleet fails the task (for an
+    operator to recover the load) instead of sending another vehicle to an empty pick (decision 47)."""
     def check(run: Run) -> bool:
         return (_onboard(run, "mode", "FAULT") and _onboard(run, "error+", error)
-                and any(e.source == "fleet" and "requeued" in e.detail for e in run.events))
+                and any(e.source == "fleet" and "FAILED" in e.detail for e in run.events)
+                and not any(e.source == "fleet" and "requeued" in e.detail for e in run.events))
     return check
 
 
@@ -120,13 +123,13 @@ def _crossing(run: Run) -> bool:
 
 
 EXPECTED: dict[str, tuple[float, Check]] = {  # fault -> (when to stop, seconds after its start; what must show)
-    "drive_fault": (3.0, _fault_and_requeue("driveFault")),
-    "node_silence": (6.0, _fault_and_requeue("heartbeat")),
+    "drive_fault": (3.0, _fault_with_the_load_on_board("driveFault")),
+    "node_silence": (6.0, _fault_with_the_load_on_board("heartbeat")),
     "can_frame_loss": (24.0, _bus("lost", "lost +")),
-    "can_loss_burst": (3.0, _fault_and_requeue("pdoTimeout")),
+    "can_loss_burst": (3.0, _fault_with_the_load_on_board("pdoTimeout")),
     "can_error_frames": (2.0, _bus("retransmissions", "")),
     "imu_bias_step": (20.0, _bias_followed),
-    "encoder_dropout": (3.5, _fault_and_requeue("driveFault")),
+    "encoder_dropout": (3.5, _fault_with_the_load_on_board("driveFault")),
     "slippery_patch": (12.0, _slip),
     "scanner_blinded": (6.0, _stop_and_recover("scannerFault")),
     "scanner_stuck": (6.0, _stop_and_recover("laser scanner")),

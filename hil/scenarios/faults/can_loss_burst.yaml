@@ -1,5 +1,5 @@
 # Fault scenario 'can_loss_burst': agv1's bus loses every frame for 100 ms (a connector pulled and pushed back).
-# Expected: PDO timeout and heartbeat loss onboard: FAULT with quick stop, task requeued to agv2.
+# Expected: PDO timeout and heartbeat loss onboard: FAULT with quick stop, the task FAILED with its load on agv1 (decision 47).
 scenario:
   name: fault_can_loss_burst
   layout: small_warehouse

@@ -1,6 +1,7 @@
 # Fault scenario 'drive_fault': agv1's front-left drive trips on over-current while it carries its load through the B-C cross aisle.
-# Expected: EMCY and CiA 402 FAULT, onboard FAULT (driveFault), the fleet manager requeues the task and
-# gives it to agv2.
+# Expected: EMCY and CiA 402 FAULT, onboard FAULT (driveFault); the load is on agv1, so the fleet manager
+# fails the task, saying so, for an operator to recover the load (decision 47), and sends no one to the
+# empty pick. agv2 does the second task.
 scenario:
   name: fault_drive_fault
   layout: small_warehouse

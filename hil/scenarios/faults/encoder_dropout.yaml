@@ -1,5 +1,5 @@
 # Fault scenario 'encoder_dropout': agv1's rear-left encoder signal freezes for 0.5 s while driving.
-# Expected: the drive detects the lost feedback (EMCY, FAULT), onboard FAULT, task requeued to agv2.
+# Expected: the drive detects the lost feedback (EMCY, FAULT), onboard FAULT, the task FAILED with its load on agv1 (decision 47).
 scenario:
   name: fault_encoder_dropout
   layout: small_warehouse

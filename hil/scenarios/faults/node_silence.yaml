@@ -1,5 +1,5 @@
 # Fault scenario 'node_silence': agv1's rear-right drive goes silent (a dead transceiver) for 3 s.
-# Expected: onboard sees the heartbeat and PDOs stop (FAULT, latched), the task is requeued to agv2.
+# Expected: onboard sees the heartbeat and PDOs stop (FAULT, latched), the task FAILED with its load on agv1 (decision 47).
 scenario:
   name: fault_node_silence
   layout: small_warehouse
