@@ -34,12 +34,13 @@ def generate_tasks(shop: ShopFloor, n_tasks: int, mean_interval_s: float,
 
 
 def instance(shop: ShopFloor, n_agvs: int, mean_interval_s: float, index: int,
-             n_tasks: int) -> tuple[tuple[Task, ...], tuple[float, ...]]:
+             n_tasks: int, seed_base: int = SEED_BASE) -> tuple[tuple[Task, ...], tuple[float, ...]]:
     """Instance `index` of scenario (q, lambda): the tasks depend on (lambda, index) only, so the three fleet
-    sizes see the same task streams; the initial SoC of each vehicle on q too."""
-    tasks = generate_tasks(shop, n_tasks, mean_interval_s, (SEED_BASE, round(mean_interval_s), index))
+    sizes see the same task streams; the initial SoC of each vehicle on q too. Another `seed_base` gives
+    disjoint streams (training)."""
+    tasks = generate_tasks(shop, n_tasks, mean_interval_s, (seed_base, round(mean_interval_s), index))
     lo, hi = shop.initial_soc_range
-    soc = np.random.default_rng((SEED_BASE, round(mean_interval_s), index, n_agvs)).uniform(lo, hi, n_agvs)
+    soc = np.random.default_rng((seed_base, round(mean_interval_s), index, n_agvs)).uniform(lo, hi, n_agvs)
     return tasks, tuple(float(s) for s in soc)
 
 

@@ -46,7 +46,7 @@ import torch
 from matplotlib.figure import Figure
 from torch import nn
 
-from fleet_manager.dispatch.des import Simulator, generate_tasks
+from fleet_manager.dispatch.des import Simulator, instance
 from fleet_manager.dispatch.model import Assignment, FloorView, Plan, Task
 from fleet_manager.dispatch.shop_floor import PAPER_SHOP_FLOOR, SCENARIOS, ShopFloor
 
@@ -359,11 +359,8 @@ class _Learner(Id3qnStrategy):
 
 def training_instance(shop: ShopFloor, q: int, mean_interval_s: float, index: int,
                       n_tasks: int) -> tuple[tuple[Task, ...], tuple[float, ...]]:
-    """Like des.instance but from TRAIN_SEED_BASE streams, so no evaluation instance is trained on."""
-    tasks = generate_tasks(shop, n_tasks, mean_interval_s, (TRAIN_SEED_BASE, round(mean_interval_s), index))
-    lo, hi = shop.initial_soc_range
-    soc = np.random.default_rng((TRAIN_SEED_BASE, round(mean_interval_s), index, q)).uniform(lo, hi, q)
-    return tasks, tuple(float(s) for s in soc)
+    """des.instance from TRAIN_SEED_BASE streams, so no evaluation instance is trained on."""
+    return instance(shop, q, mean_interval_s, index, n_tasks, seed_base=TRAIN_SEED_BASE)
 
 
 @dataclass(slots=True)
