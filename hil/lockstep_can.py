@@ -105,10 +105,15 @@ class LockstepCanChannel:
         if timing is None:
             self._to_receivers(frame, sender)
             return
+        source = self.time_us_source  # now_us(), inlined: this runs for every frame
+        now_us = source() if source is not None else round(self.time_source() * 1e6)
         # An error-frame message is timed as the data frame it is built as: only the onboard tests send one.
-        timing.enqueue(self.now_us(), msg.arbitration_id, data, (frame, sender), sender=sender,
-                       is_extended_id=msg.is_extended_id, is_remote=msg.is_remote_frame,
-                       dlc=msg.dlc if msg.is_remote_frame else None)
+        if msg.is_extended_id or msg.is_remote_frame:
+            timing.enqueue(now_us, msg.arbitration_id, data, (frame, sender), sender=sender,
+                           is_extended_id=msg.is_extended_id, is_remote=msg.is_remote_frame,
+                           dlc=msg.dlc if msg.is_remote_frame else None)
+        else:  # the usual frame, with the keyword defaults
+            timing.enqueue(now_us, msg.arbitration_id, data, (frame, sender), sender=sender)
 
     def poll(self) -> None:
         """Deliver what has arrived by now on a timed bus (cheap when nothing is due)."""

@@ -283,21 +283,24 @@ class CanopenMaster:
         d.configured = d.rated_torque_nm is not None  # read in this order from the same node's queue
 
     # -- cyclic output -----------------------------------------------------------------------------
-    def send_cycle(self, torques_nm: np.ndarray) -> None:
+    def send_cycle(self, torques_nm: np.ndarray | Sequence[float]) -> None:
         """One wheel-loop cycle's output: RPDO1 to every drive, then SYNC (so the drives latch this
         cycle's data on it). Before OPERATIONAL only the enable sequence's controlwords go out."""
-        if self.phase in (MasterPhase.ENABLING, MasterPhase.OPERATIONAL, MasterPhase.FAULT):
+        phase = self.phase
+        if phase in (MasterPhase.ENABLING, MasterPhase.OPERATIONAL, MasterPhase.FAULT):
+            # Looked up once per cycle, not per drive: nothing below changes them (200 Hz, issue 4's cost).
+            torque_on = phase is MasterPhase.OPERATIONAL and not self.quick_stop_requested
+            limit = self.config.max_torque_permille
+            drives, send, pack, stats = self.drives, self._send, self._rpdo.pack, self.stats
             for i, nid in enumerate(self._order):
-                d = self.drives[nid]
+                d = drives[nid]
                 controlword = self._controlword_for(d)
                 torque = 0
                 demand_nm = float(torques_nm[i])
-                if (self.phase is MasterPhase.OPERATIONAL and not self.quick_stop_requested and d.rated_torque_nm
-                        and math.isfinite(demand_nm)):
-                    limit = self.config.max_torque_permille
+                if torque_on and d.rated_torque_nm and math.isfinite(demand_nm):
                     torque = max(-limit, min(limit, round(demand_nm * 1000.0 / d.rated_torque_nm)))
-                self._send(layout.COB_RPDO1_BASE + nid, self._rpdo.pack(controlword, torque))
-                self.stats.rpdos_sent += 1
+                send(layout.COB_RPDO1_BASE + nid, pack(controlword, torque))
+                stats.rpdos_sent += 1
         if self.phase is not MasterPhase.WAITING_BOOT and self.phase is not MasterPhase.RESETTING:
             self._send(layout.COB_SYNC, b"")
             self.stats.syncs_sent += 1
@@ -367,11 +370,15 @@ class CanopenMaster:
 
     # -- measurements ------------------------------------------------------------------------------
     def wheel_speeds_rad_s(self) -> np.ndarray:
-        out = np.zeros(len(self._order))
-        for i, nid in enumerate(self._order):
-            d = self.drives[nid]
-            if d.counts_per_rev:
-                out[i] = d.velocity_counts_s * 2.0 * math.pi / d.counts_per_rev
+        return np.array(self.wheel_speed_list_rad_s(), dtype=np.float64)
+
+    def wheel_speed_list_rad_s(self) -> list[float]:
+        """`wheel_speeds_rad_s` as plain floats (the wheel loop's, without an array)."""
+        drives = self.drives
+        out = []
+        for nid in self._order:
+            d = drives[nid]
+            out.append(d.velocity_counts_s * 2.0 * math.pi / d.counts_per_rev if d.counts_per_rev else 0.0)
         return out
 
     @property

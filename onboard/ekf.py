@@ -22,6 +22,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
+from numpy.linalg import _umath_linalg
 from scipy.stats import chi2
 
 from onboard.kinematics import wrap_angle_rad
@@ -38,6 +39,19 @@ _H_GYRO[0, YAW_RATE] = _H_GYRO[0, GYRO_BIAS] = 1.0
 _H_ODOMETRY_GYRO = np.vstack([_H_ODOMETRY, _H_GYRO])  # both of one instant, fused in one update
 _H_POSE = np.zeros((3, STATE_DIM))  # an absolute fix from a floor code: x, y, yaw
 _H_POSE[0, X] = _H_POSE[1, Y] = _H_POSE[2, YAW] = 1.0
+
+
+def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """np.linalg.solve(a, b) for float64 a (n, n) and b (n,) or (n, k): the same LAPACK gesv gufunc, so
+    the same bits, without the wrapper's checks and error-state context (8 of its 10 us on these 3 x 3
+    and 4 x 4 systems, several times per estimation cycle). A result with a NaN (a singular or
+    non-finite system) is computed again by np.linalg.solve, which raises as before (after numpy's
+    invalid-value warning from the first try)."""
+    r: np.ndarray = (_umath_linalg.solve1 if b.ndim == 1 else _umath_linalg.solve)(a, b, signature="dd->d")
+    total = float(np.add.reduce(r, axis=None))
+    if math.isnan(total):
+        return np.linalg.solve(a, b)
+    return r
 
 
 @dataclass(frozen=True)
@@ -156,6 +170,11 @@ class PlanarEkf:
             [params.odometry_velocity_std_m_s**2] * 2 + [params.odometry_yaw_rate_std_rad_s**2]
         )
         self._r_gyro = np.array([[params.gyro_std_rad_s**2]])
+        # The fused noise matrices of the usual updates (odometry not slipping), built once rather than
+        # on every cycle: keyed by (odometry fused, gyro fused); the same values as built per update.
+        odometry_var, gyro_var = np.diag(self._r_odometry), np.diag(self._r_gyro)
+        self._r_fused = {(True, True): np.diag(np.concatenate([odometry_var, gyro_var])),
+                         (True, False): np.diag(odometry_var), (False, True): np.diag(gyro_var)}
         self._slip_threshold = gate_threshold(params.slip_gate_sigma, 3)
         # Continuous process noise density: only the velocities and the biases are driven.
         bias_walk = [params.gyro_bias_walk_rad_s**2] + [params.accel_bias_walk_m_s2**2] * 2
@@ -172,8 +191,10 @@ class PlanarEkf:
         self._slip_seen_s = 0.0  # when the odometry last disagreed
         # The body velocity integrated from the accelerometer alone, and (time, odometry velocity, that
         # integral) at each odometry update over the last slip window: the differential slip test.
-        self._inertial_v = np.zeros(2)
-        self._odometry_history: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
+        # Pairs of plain floats, not 2-element arrays: the same sums element by element, without numpy's
+        # per-call overhead at 100 Hz (issue 4).
+        self._inertial_v: tuple[float, float] = (0.0, 0.0)
+        self._odometry_history: deque[tuple[float, tuple[float, float], tuple[float, float]]] = deque()
         self._time_s = 0.0
         self._identity = np.eye(STATE_DIM)
         self._kf = _BodyVelocityEkf()
@@ -216,7 +237,7 @@ class PlanarEkf:
         """Propagate over dt_s; with the accelerometer's body-frame sample (m/s^2), the velocity follows it."""
         if not dt_s > 0.0:
             raise ValueError(f"dt_s must be positive, got {dt_s}")
-        x = self._kf.x[:, 0]
+        x = self._kf.x[:, 0].tolist()  # plain floats: the same arithmetic as on numpy scalars, faster
         yaw, vx, vy, wz = x[YAW], x[VX], x[VY], x[YAW_RATE]
         c, s = math.cos(yaw), math.sin(yaw)
         # A = d f / d x of the continuous model; the Euler step x + f(x) dt has Jacobian I + A dt.
@@ -236,19 +257,25 @@ class PlanarEkf:
             qc = self._qc_imu
         # Discrete Q from the density by the series of exp(A t) Qc exp(A t)^T integrated over dt: the
         # dt² and dt³ terms carry the velocity noise into position and yaw (the constant-velocity Q).
-        Q = qc * dt_s + (A @ qc + qc @ A.T) * dt_s**2 / 2.0 + A @ qc @ A.T * dt_s**3 / 3.0
+        A_qc = A @ qc  # twice in the series: computed once (the same product, so the same bits)
+        Q = qc * dt_s + (A_qc + qc @ A.T) * dt_s**2 / 2.0 + A_qc @ A.T * dt_s**3 / 3.0
         if accel is None:
             self._odometry_history.clear()  # the differential test needs the accelerometer throughout
         else:
-            self._inertial_v += np.array(accel) * dt_s
+            inertial = self._inertial_v
+            self._inertial_v = (inertial[0] + accel[0] * dt_s, inertial[1] + accel[1] * dt_s)
             # One sample's noise held over the step: a velocity error of accel_input_std dt.
             Q[VX, VX] += (self.params.accel_input_std_m_s2 * dt_s) ** 2
             Q[VY, VY] += (self.params.accel_input_std_m_s2 * dt_s) ** 2
-        self._kf.F = np.eye(STATE_DIM) + A * dt_s
+        self._kf.F = self._identity + A * dt_s
         self._kf.Q = Q
         self._kf.dt_s = dt_s
         self._kf.accel = accel
-        self._kf.predict()
+        # filterpy's predict (its P = F P F^T + Q, the same expression) without the copies of the prior
+        # it keeps for its own update, which `_update` does not use.
+        kf = self._kf
+        kf.predict_x()
+        kf.P = np.dot(kf.F, kf.P).dot(kf.F.T) + kf.Q
         self._time_s += dt_s
         if self._slip_since_s is not None:
             self.slip_time_s += dt_s
@@ -273,9 +300,10 @@ class PlanarEkf:
         gyro_ok: bool | None = None
         if odometry is not None:
             # H selects vx, vy and the yaw rate: S is a block of P, the innovation a slice of x.
-            innovation = np.array(odometry, dtype=np.float64) - x[VX:YAW_RATE + 1]
+            z_odometry = np.array(odometry, dtype=np.float64)
+            innovation = z_odometry - x[VX:YAW_RATE + 1]
             S = P[VX:YAW_RATE + 1, VX:YAW_RATE + 1] + self._r_odometry
-            nis = float(innovation @ np.linalg.solve(S, innovation))
+            nis = float(innovation @ _solve(S, innovation))
             if self._kf.accel is not None:
                 self._detect_slip(nis > self._slip_threshold
                                   or self._velocity_change_disagrees(odometry[0], odometry[1]),
@@ -287,12 +315,12 @@ class PlanarEkf:
             R = self._r_odometry
             if self.slipping:
                 R = R * self.params.slip_variance_factor
-                nis = float(innovation @ np.linalg.solve(S - self._r_odometry + R, innovation))
+                nis = float(innovation @ _solve(S - self._r_odometry + R, innovation))
             odometry_ok = nis <= self._odometry_threshold
             if odometry_ok:
-                zs.append(np.array(odometry, dtype=np.float64))
+                zs.append(z_odometry)
                 rows.append(_H_ODOMETRY)
-                noises.append(np.diag(R))
+                noises.append(R)
             else:
                 self.rejected_odometry += 1
         if gyro_rad_s is not None:
@@ -302,25 +330,29 @@ class PlanarEkf:
             if gyro_ok:
                 zs.append(np.array([gyro_rad_s]))
                 rows.append(_H_GYRO)
-                noises.append(np.diag(self._r_gyro))
+                noises.append(self._r_gyro)
             else:
                 self.rejected_gyro += 1
         if zs:
             H = rows[0] if len(rows) == 1 else _H_ODOMETRY_GYRO
-            self._update(np.concatenate(zs).reshape(-1, 1), H, np.diag(np.concatenate(noises)))
+            R_fused = self._r_fused[(bool(odometry_ok), bool(gyro_ok))] if not (odometry_ok and self.slipping) \
+                else np.diag(np.concatenate([np.diag(n) for n in noises]))
+            self._update(np.concatenate(zs).reshape(-1, 1), H, R_fused)
         return odometry_ok, gyro_ok
 
     def _velocity_change_disagrees(self, vx_m_s: float, vy_m_s: float) -> bool:
         """The odometry's velocity changed over the slip window by more than the accelerometer says."""
         history = self._odometry_history
-        history.append((self._time_s, np.array([vx_m_s, vy_m_s]), self._inertial_v.copy()))
+        history.append((self._time_s, (vx_m_s, vy_m_s), self._inertial_v))
         while len(history) > 1 and self._time_s - history[1][0] >= self.params.slip_window_s - 1e-9:
             history.popleft()
         t0, odometry0, inertial0 = history[0]
         if self._time_s - t0 < self.params.slip_window_s - 1e-9:
             return False  # not a whole window yet
-        residual = (history[-1][1] - odometry0) - (self._inertial_v - inertial0)
-        return bool(math.hypot(residual[0], residual[1]) > self.params.slip_delta_threshold_m_s)
+        odometry, inertial = history[-1][1], self._inertial_v
+        residual_x = (odometry[0] - odometry0[0]) - (inertial[0] - inertial0[0])
+        residual_y = (odometry[1] - odometry0[1]) - (inertial[1] - inertial0[1])
+        return bool(math.hypot(residual_x, residual_y) > self.params.slip_delta_threshold_m_s)
 
     def _detect_slip(self, disagrees: bool, innovation: np.ndarray) -> None:
         p = self.params
@@ -378,7 +410,7 @@ class PlanarEkf:
         # Angles come in unwrapped near the estimate (update_marker_fix): the innovation is plain.
         innovation = z - H @ self._kf.x
         S = H @ self._kf.P @ H.T + R
-        return bool((innovation.T @ np.linalg.solve(S, innovation)).item() <= threshold)
+        return bool((innovation.T @ _solve(S, innovation)).item() <= threshold)
 
     def _fuse(self, z: np.ndarray, H: np.ndarray, R: np.ndarray, threshold: float) -> bool:
         if not self._passes_gate(z, H, R, threshold):
@@ -393,13 +425,16 @@ class PlanarEkf:
         kf = self._kf
         PHt = kf.P @ H.T
         S = H @ PHt + R
-        K = np.linalg.solve(S, PHt.T).T  # S is symmetric: K = P H^T S^-1
+        K = _solve(S, PHt.T).T  # S is symmetric: K = P H^T S^-1
         kf.x = kf.x + K @ (z - H @ kf.x)
         I_KH = self._identity - K @ H
         kf.P = I_KH @ kf.P @ I_KH.T + K @ R @ K.T
         kf.x[YAW, 0] = wrap_angle_rad(float(kf.x[YAW, 0]))
         limit = self.params.accel_bias_limit_m_s2
-        kf.x[ACCEL_BIAS_X:, 0] = np.clip(kf.x[ACCEL_BIAS_X:, 0], -limit, limit)
+        # np.clip on the two biases, as plain floats (min/max keep a NaN as np.clip does).
+        x = kf.x
+        x[ACCEL_BIAS_X, 0] = min(max(float(x[ACCEL_BIAS_X, 0]), -limit), limit)
+        x[ACCEL_BIAS_Y, 0] = min(max(float(x[ACCEL_BIAS_Y, 0]), -limit), limit)
 
     @property
     def x_m(self) -> float:

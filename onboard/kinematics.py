@@ -38,6 +38,10 @@ class MecanumKinematics:
         if w.shape != (4,):
             raise ValueError(f"expected 4 wheel speeds (FL, FR, RL, RR), got shape {w.shape}")
         fl, fr, rl, rr = (float(v) for v in w)
+        return self.forward_speeds(fl, fr, rl, rr)
+
+    def forward_speeds(self, fl: float, fr: float, rl: float, rr: float) -> tuple[float, float, float]:
+        """`forward` on four plain floats (the wheel loop's, without an array)."""
         quarter_r = self.radius_m / 4.0
         vx_m_s = quarter_r * (fl + fr + rl + rr)
         vy_m_s = quarter_r * (-fl + fr + rl - rr)
@@ -54,7 +58,12 @@ class MecanumKinematics:
         """
         if max_wheel_speed_rad_s <= 0.0:
             raise ValueError("max_wheel_speed_rad_s must be positive")
-        fastest_rad_s = float(np.max(np.abs(self.inverse(vx_m_s, vy_m_s, yaw_rate_rad_s))))
+        # The wheel speeds of `inverse`, on plain floats (the same operations, so the same bits).
+        r, kw = self.radius_m, self.k_m * yaw_rate_rad_s
+        speeds = (abs((vx_m_s - vy_m_s - kw) / r), abs((vx_m_s + vy_m_s + kw) / r),
+                  abs((vx_m_s + vy_m_s - kw) / r), abs((vx_m_s - vy_m_s + kw) / r))
+        # np.max propagated a NaN; max() need not.
+        fastest_rad_s = math.nan if math.isnan(sum(speeds)) else max(speeds)
         if fastest_rad_s <= max_wheel_speed_rad_s:
             return vx_m_s, vy_m_s, yaw_rate_rad_s
         scale = max_wheel_speed_rad_s / fastest_rad_s

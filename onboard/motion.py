@@ -58,7 +58,7 @@ class TwistProfile:
     def set_target(self, vx_m_s: float, vy_m_s: float, yaw_rate_rad_s: float) -> None:
         """Twist to reach, clamped to ±max_speed per axis and ±max_yaw_rate."""
         target = np.array([vx_m_s, vy_m_s, yaw_rate_rad_s], dtype=np.float64)
-        if not np.all(np.isfinite(target)):
+        if not (math.isfinite(vx_m_s) and math.isfinite(vy_m_s) and math.isfinite(yaw_rate_rad_s)):
             raise ValueError(f"target twist must be finite, got {target.tolist()}")
         self._requested = target
         self._apply_target()

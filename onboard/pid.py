@@ -57,23 +57,23 @@ class PidController:
 
         # The first call has no previous measurement: no derivative rather than a spike from zero.
         raw_derivative = 0.0
-        if self._previous_measurement is not None:
-            raw_derivative = -(measurement - self._previous_measurement) / dt_s
+        previous = self._previous_measurement
+        if previous is not None:
+            raw_derivative = -(measurement - previous) / dt_s
         self._previous_measurement = measurement
         # Backward-Euler first-order filter; alpha = 1 (no filtering) when the time constant is 0.
         alpha = dt_s / (g.derivative_filter_s + dt_s)
-        self._derivative += alpha * (raw_derivative - self._derivative)
+        derivative = self._derivative = self._derivative + alpha * (raw_derivative - self._derivative)
 
-        rest = g.kp * error + g.kd * self._derivative + g.feedforward_gain * setpoint + feedforward
+        ki, limit = g.ki, g.output_limit
+        rest = g.kp * error + g.kd * derivative + g.feedforward_gain * setpoint + feedforward
         candidate_integral = self._integral + error * dt_s
-        unclamped = rest + g.ki * candidate_integral
-        pushing_further = (unclamped > g.output_limit and g.ki * error > 0.0) or (
-            unclamped < -g.output_limit and g.ki * error < 0.0
-        )
+        unclamped = rest + ki * candidate_integral
+        pushing_further = (unclamped > limit and ki * error > 0.0) or (unclamped < -limit and ki * error < 0.0)
         if not pushing_further:
             self._integral = candidate_integral
-        output = rest + g.ki * self._integral
-        return min(max(output, -g.output_limit), g.output_limit)
+        output = rest + ki * self._integral
+        return min(max(output, -limit), limit)
 
 
 class WheelPidBank:
@@ -103,13 +103,17 @@ class WheelPidBank:
         setpoints = _four(setpoints_rad_s, "setpoints_rad_s")
         measured = _four(measured_rad_s, "measured_rad_s")
         feedforward = np.zeros(4) if feedforward_nm is None else _four(feedforward_nm, "feedforward_nm")
-        return np.array(
-            [
-                c.update(float(sp), float(m), dt_s, float(ff))
-                for c, sp, m, ff in zip(self._controllers, setpoints, measured, feedforward, strict=True)
-            ],
-            dtype=np.float64,
-        )
+        return np.array(self.update_floats(setpoints.tolist(), measured.tolist(), dt_s, feedforward.tolist()),
+                        dtype=np.float64)
+
+    def update_floats(self, setpoints_rad_s: Sequence[float], measured_rad_s: Sequence[float], dt_s: float,
+                      feedforward_nm: Sequence[float]) -> list[float]:
+        """`update` on four plain floats each, without numpy (the wheel loop's path: a 4-element array
+        costs more in numpy's call overhead than the arithmetic). The same results, bit for bit."""
+        if not len(setpoints_rad_s) == len(measured_rad_s) == len(feedforward_nm) == 4:
+            raise ValueError("expected 4 setpoints, measurements and feed-forwards (FL, FR, RL, RR)")
+        loops = zip(self._controllers, setpoints_rad_s, measured_rad_s, feedforward_nm, strict=True)
+        return [c.update(sp, m, dt_s, ff) for c, sp, m, ff in loops]
 
 
 def _four(values: np.ndarray, name: str) -> np.ndarray:

@@ -36,6 +36,10 @@ from onboard.static_map import StaticMap
 
 MOVING_SPEED_M_S = 0.05  # below this the vehicle counts as standing: the standing fields apply
 TURNING_RATE_RAD_S = 0.05
+# Up to this many returns the moving fields are computed on plain floats: on a small scan (the MX-1's
+# 24 beams) numpy's per-call overhead was most of the motion group's time (issue 4). Both ways give
+# the same bits (tests/onboard/test_protective_field.py compares them).
+PLAIN_FLOAT_MAX_RETURNS = 64
 
 
 class FieldState(StrEnum):
@@ -63,6 +67,8 @@ class ProtectiveField:
         self._mount = (scanner.mount_x_m, scanner.mount_y_m)
         self._last_ranges: Sequence[float | None] | None = None
         self._last_points: tuple[np.ndarray, np.ndarray] | None = None
+        self._point_list_source: np.ndarray | None = None
+        self._point_lists_cache: tuple[list[float], list[float]] = ([], [])
         self.max_speed_m_s = max_speed_m_s
         # The warning field does not shrink as the vehicle slows, or it would speed up again and brake
         # again in turn: sized once, for full speed.
@@ -98,11 +104,8 @@ class ProtectiveField:
         margin = self.safety.protective_margin_m
         speed = math.hypot(twist[0], twist[1])
         if speed >= MOVING_SPEED_M_S:
-            unexpected = None
-            if self.static_map is not None and pose is not None and px.size:
-                wx, wy = self.static_map.to_world(px, py, *pose)
-                unexpected = ~self.static_map.explained(wx, wy)
-            return self._lane(px, py, twist[0] / speed, twist[1] / speed, speed, unexpected)
+            use_map = self.static_map is not None and pose is not None and px.size
+            return self._lane(px, py, twist[0] / speed, twist[1] / speed, speed, pose if use_map else None)
         if px.size and self._in_box(px, py, margin):
             return FieldVerdict(FieldState.PROTECTIVE, 0.0, 0.0)
         if abs(intended[2]) > TURNING_RATE_RAD_S or abs(twist[2]) > TURNING_RATE_RAD_S:
@@ -120,7 +123,11 @@ class ProtectiveField:
         return bool(np.any((np.abs(px) < self.half_length_m + margin) & (np.abs(py) < self.half_width_m + margin)))
 
     def _lane(self, px: np.ndarray, py: np.ndarray, ux: float, uy: float, speed_m_s: float,
-              unexpected: np.ndarray | None = None) -> FieldVerdict:
+              pose: tuple[float, float, float] | None = None) -> FieldVerdict:
+        """With `pose` (and the static map), the wide warning field and the map's test of which returns
+        it explains; without, the lane alone."""
+        if px.size <= PLAIN_FLOAT_MAX_RETURNS:
+            return self._lane_floats(px, py, ux, uy, speed_m_s, pose)
         margin = self.safety.protective_margin_m
         # How far the footprint grown by the margin can travel along u before it touches each return:
         # exact for a box (slab test), so a wall beside a diagonal move is not taken for one ahead.
@@ -129,10 +136,10 @@ class ProtectiveField:
         if nearest <= self.stopping_distance_m(speed_m_s):
             return FieldVerdict(FieldState.PROTECTIVE, 0.0, nearest)
         reach = self.warning_distance_m - margin
-        # With a map, structure it explains (a wall at the lane's end, a shelf at a corner) does not
-        # slow the vehicle: the route already stops short of it, and the protective field still guards.
-        warned = travel[(travel <= reach) & (True if unexpected is None else unexpected)]
-        if unexpected is not None and px.size:
+        in_reach = travel <= reach
+        if pose is None or self.static_map is None or not px.size:
+            warned = travel[in_reach]
+        else:
             # The wide part, in the frame of travel: ahead of the footprint and up to warning_lateral_m
             # beside its lane.
             along = px * ux + py * uy
@@ -140,11 +147,98 @@ class ProtectiveField:
             hx, hy = self.half_length_m, self.half_width_m
             ahead = along - (hx * abs(ux) + hy * abs(uy))
             wide = hx * abs(uy) + hy * abs(ux) + margin + self.safety.warning_lateral_m
-            beside = unexpected & (ahead > 0.0) & (ahead <= reach) & (lateral <= wide)
-            warned = np.concatenate([warned, ahead[beside]])
+            near_lane = (ahead > 0.0) & (ahead <= reach) & (lateral <= wide)
+            # With a map, structure it explains (a wall at the lane's end, a shelf at a corner) does not
+            # slow the vehicle: the route already stops short of it, and the protective field still
+            # guards. The map is asked only about the returns that could warn (the test is per point,
+            # so the answer is the same as over the whole scan; it was half the motion group's time).
+            unexpected = np.zeros(px.shape, dtype=bool)
+            candidates = np.flatnonzero(in_reach | near_lane)
+            if candidates.size:
+                wx, wy = self.static_map.to_world(px[candidates], py[candidates], *pose)
+                unexpected[candidates] = ~self.static_map.explained(wx, wy)
+            warned = np.concatenate([travel[in_reach & unexpected], ahead[unexpected & near_lane]])
         if warned.size:
             return FieldVerdict(FieldState.WARNING, self.safety.warning_speed_m_s, float(np.min(warned)))
         return FieldVerdict(FieldState.CLEAR, math.inf, nearest if math.isfinite(nearest) else None)
+
+
+    def _lane_floats(self, px_array: np.ndarray, py_array: np.ndarray, ux: float, uy: float, speed_m_s: float,
+                     pose: tuple[float, float, float] | None) -> FieldVerdict:
+        """`_lane` on plain floats, for a small scan: the same operations per return in the same order."""
+        px, py = self._point_lists(px_array, py_array)
+        margin = self.safety.protective_margin_m
+        travel = _box_travel_floats(px, py, ux, uy, self.half_length_m + margin, self.half_width_m + margin)
+        nearest = _min_as_numpy(travel) if travel else math.inf
+        if nearest <= self.stopping_distance_m(speed_m_s):
+            return FieldVerdict(FieldState.PROTECTIVE, 0.0, nearest)
+        reach = self.warning_distance_m - margin
+        in_reach = [t <= reach for t in travel]
+        static_map = self.static_map
+        if pose is None or static_map is None or not px:
+            warned = [t for t, inside in zip(travel, in_reach, strict=True) if inside]
+        else:
+            hx, hy = self.half_length_m, self.half_width_m
+            front = hx * abs(ux) + hy * abs(uy)
+            wide = hx * abs(uy) + hy * abs(ux) + margin + self.safety.warning_lateral_m
+            ahead, near_lane = [], []
+            for x, y in zip(px, py, strict=True):
+                a = (x * ux + y * uy) - front
+                ahead.append(a)
+                near_lane.append(a > 0.0 and a <= reach and abs(-x * uy + y * ux) <= wide)
+            candidates = [i for i, (r, n) in enumerate(zip(in_reach, near_lane, strict=True)) if r or n]
+            unexpected = [False] * len(px)
+            if candidates:
+                index = np.array(candidates, dtype=np.intp)
+                wx, wy = static_map.to_world(px_array[index], py_array[index], *pose)
+                for i, explained in zip(candidates, static_map.explained(wx, wy).tolist(), strict=True):
+                    unexpected[i] = not explained
+            warned = [t for t, r, u in zip(travel, in_reach, unexpected, strict=True) if r and u]
+            warned += [a for a, n, u in zip(ahead, near_lane, unexpected, strict=True) if u and n]
+        if warned:
+            return FieldVerdict(FieldState.WARNING, self.safety.warning_speed_m_s, _min_as_numpy(warned))
+        return FieldVerdict(FieldState.CLEAR, math.inf, nearest if math.isfinite(nearest) else None)
+
+    def _point_lists(self, px: np.ndarray, py: np.ndarray) -> tuple[list[float], list[float]]:
+        """The points as lists, converted once per scan (the motion group runs 10 times per scan)."""
+        if self._point_list_source is not px:
+            self._point_list_source, self._point_lists_cache = px, (px.tolist(), py.tolist())
+        return self._point_lists_cache
+
+
+def _box_travel_floats(px: list[float], py: list[float], ux: float, uy: float, half_x_m: float,
+                       half_y_m: float) -> list[float]:
+    """`_box_travel_m` on plain floats: the same operations per point in the same order, with numpy's
+    rule for np.minimum and np.maximum on equal values (they return the second operand: the sign of a
+    zero can depend on it), so the same bits."""
+    use_x, use_y = abs(ux) >= 1e-12, abs(uy) >= 1e-12
+    inf = math.inf
+    out = []
+    for x, y in zip(px, py, strict=True):
+        enter, leave = 0.0, inf
+        if use_x:
+            a, b = (x - half_x_m) / ux, (x + half_x_m) / ux
+            low, high = (a if a < b else b), (a if a > b else b)
+            enter = enter if enter > low else low
+            leave = leave if leave < high else high
+        elif abs(x) > half_x_m:
+            leave = -inf  # never enters along this axis
+        if use_y:
+            a, b = (y - half_y_m) / uy, (y + half_y_m) / uy
+            low, high = (a if a < b else b), (a if a > b else b)
+            enter = enter if enter > low else low
+            leave = leave if leave < high else high
+        elif abs(y) > half_y_m:
+            leave = -inf
+        out.append(enter if leave >= enter else inf)
+    return out
+
+
+def _min_as_numpy(values: list[float]) -> float:
+    """min(values) as float(np.min(values)) gives it: they differ at most in the sign of a zero
+    (equal values, which Python's min takes first and numpy's reduction need not)."""
+    low = min(values)
+    return float(np.min(np.array(values, dtype=np.float64))) if low == 0.0 else low
 
 
 def _box_travel_m(px: np.ndarray, py: np.ndarray, ux: float, uy: float, half_x_m: float,

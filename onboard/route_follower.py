@@ -34,6 +34,7 @@ the vehicle is abreast of a node, for the order executor's node traversal.
 """
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, fields
 
@@ -148,6 +149,9 @@ class _ProgressProfile:
 
 class RouteFollower:
     _goal: Waypoint | None
+    _points_xy: list[list[float]]  # plain-float copies of the path's arrays (see _build_geometry)
+    _directions_xy: list[list[float]]
+    _starts_list: list[float]
     _waypoint_points: list[int]  # the path point each waypoint of `set_path` became (close ones merge)
     _target_heading_rad: float | None
 
@@ -205,6 +209,9 @@ class RouteFollower:
         self._goal = None
         self._target_heading_rad = None
         self._points = np.zeros((0, 2))
+        self._points_xy = []
+        self._directions_xy = []
+        self._starts_list = []
         self._waypoint_points = []
         self._segment_index = 0
         self._cross_track_m = 0.0
@@ -219,6 +226,11 @@ class RouteFollower:
         self._lengths = np.hypot(deltas[:, 0], deltas[:, 1])
         self._directions = deltas / self._lengths[:, None]
         self._starts_m = np.concatenate([[0.0], np.cumsum(self._lengths)[:-1]])  # arc length of each node
+        # Plain-float copies for the per-call geometry of `command` (on 2-vectors numpy's call overhead
+        # was most of the navigation group's time; element-wise, the results are the same bits).
+        self._points_xy = self._points.tolist()
+        self._directions_xy = self._directions.tolist()
+        self._starts_list = self._starts_m.tolist()
         self._total_m = float(np.sum(self._lengths))
         self._remaining_m = self._total_m
         # Each interior node that turns gets a rounding zone of one lookahead centred on it. A circular
@@ -267,17 +279,21 @@ class RouteFollower:
         p, lim = self.params, self.limits
         cap_m_s = lim.max_speed_m_s if speed_limit_m_s is None else min(lim.max_speed_m_s, speed_limit_m_s)
         cap_m_s = max(cap_m_s, 0.0)
-        normal = np.array([-self._directions[i, 1], self._directions[i, 0]])  # left of the path
-        correction_m_s = float(np.clip(-p.cross_track_gain * cross_m, -cap_m_s, cap_m_s))
+        dx, dy = self._directions_xy[i]
+        normal_x, normal_y = -dy, dx  # left of the path
+        # min/max as np.clip on a scalar (the same value, a NaN kept, x itself on a tie), at a tenth of its cost.
+        correction_m_s = float(min(max(-p.cross_track_gain * cross_m, -cap_m_s), cap_m_s))
         along_cap_m_s = math.sqrt(max(cap_m_s**2 - correction_m_s**2, 0.0))
         along_m_s = self._along_speed(s_m, along_cap_m_s)
         # The direction is taken where the vehicle will be once the motion layer has caught up, so
         # that it starts into a rounded corner in time.
-        tangent = self._tangent(s_m + along_m_s * self._profile.lead_s, i)
-        velocity = along_m_s * tangent + correction_m_s * normal
-        speed = float(np.hypot(velocity[0], velocity[1]))
+        tangent_x, tangent_y = self._tangent(s_m + along_m_s * self._profile.lead_s, i)
+        velocity_x = along_m_s * tangent_x + correction_m_s * normal_x
+        velocity_y = along_m_s * tangent_y + correction_m_s * normal_y
+        speed = float(np.hypot(velocity_x, velocity_y))
         if speed > cap_m_s:  # the rounded tangent is not normal to the correction near corners
-            velocity *= cap_m_s / speed
+            scale = cap_m_s / speed
+            velocity_x, velocity_y = velocity_x * scale, velocity_y * scale
             speed = cap_m_s
 
         # While braking the vehicle is still faster than its command: the profile's own speed is closer.
@@ -293,14 +309,14 @@ class RouteFollower:
         # the vehicle is still catching up with): without it the P law overshoots through that lag.
         predicted_yaw = yaw_rad + self._last_yaw_rate * self._yaw_lead_s
         heading_error = wrap_angle_rad(self._target_heading_rad - predicted_yaw)
-        yaw_rate = float(np.clip(p.heading_gain * heading_error, -max_yaw_rate, max_yaw_rate))
+        yaw_rate = float(min(max(p.heading_gain * heading_error, -max_yaw_rate), max_yaw_rate))
         self._last_yaw_rate = yaw_rate
         # The body frame is taken at the heading the vehicle will have when the motion layer has caught
         # up with this command, so that a turning vehicle still translates along the world direction.
         frame_yaw = yaw_rad + yaw_rate * self._yaw_lead_s
         c, s = math.cos(frame_yaw), math.sin(frame_yaw)
-        vx_m_s = c * velocity[0] + s * velocity[1]
-        vy_m_s = -s * velocity[0] + c * velocity[1]
+        vx_m_s = c * velocity_x + s * velocity_y
+        vy_m_s = -s * velocity_x + c * velocity_y
         return float(vx_m_s), float(vy_m_s), yaw_rate
 
     def _along_speed(self, s_m: float, cap_m_s: float) -> float:
@@ -402,21 +418,25 @@ class RouteFollower:
         along_m = min(max(float(offset @ self._directions[i]), 0.0), float(self._lengths[i]))
         return float(np.hypot(*(offset - along_m * self._directions[i])))
 
-    def _point_at(self, s_m: float) -> np.ndarray:
+    def _point_at(self, s_m: float) -> tuple[float, float]:
         s_m = min(max(s_m, 0.0), self._total_m)
-        j = int(np.searchsorted(self._starts_m, s_m, side="right")) - 1
-        point: np.ndarray = self._points[j] + (s_m - float(self._starts_m[j])) * self._directions[j]
-        return point
+        starts = self._starts_list
+        j = bisect.bisect_right(starts, s_m) - 1  # np.searchsorted(side="right"), a NaN last as there
+        (x, y), (dx, dy) = self._points_xy[j], self._directions_xy[j]
+        along_m = s_m - starts[j]
+        return x + along_m * dx, y + along_m * dy
 
-    def _tangent(self, s_m: float, i: int) -> np.ndarray:
+    def _tangent(self, s_m: float, i: int) -> tuple[float, float]:
         half_l = self.params.lookahead_m / 2.0
-        chord = self._point_at(s_m + half_l) - self._point_at(s_m - half_l)
-        length = float(np.hypot(chord[0], chord[1]))
+        ahead_x, ahead_y = self._point_at(s_m + half_l)
+        behind_x, behind_y = self._point_at(s_m - half_l)
+        chord_x, chord_y = ahead_x - behind_x, ahead_y - behind_y
+        length = float(np.hypot(chord_x, chord_y))  # numpy's hypot, not math.hypot: another algorithm
         # Straight through and at the path's ends the chord is the segment; it vanishes at a reversal.
         if length < 0.5 * half_l:
-            return np.array(self._directions[i], dtype=np.float64)
-        tangent: np.ndarray = chord / length
-        return tangent
+            dx, dy = self._directions_xy[i]
+            return dx, dy
+        return chord_x / length, chord_y / length
 
     # --- state --------------------------------------------------------------------------------------
 

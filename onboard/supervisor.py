@@ -106,7 +106,8 @@ class Supervisor:
         self._watch(now_us, observed)
         if self._resume_requested:
             self._resume(now_us, observed)
-        self.reaction = max((self._reaction(w, a) for w, a in self._entries()), default=Reaction.NONE)
+        self.reaction = max((self._reaction(w, a) for w, a in self._entries()),
+                            default=Reaction.NONE) if self._active else Reaction.NONE
         mode = self._mode(health, has_work)
         if mode is not self.mode:
             self.mode = mode
@@ -135,10 +136,11 @@ class Supervisor:
         return h.position_fixes + self._position_resets
 
     def _watch(self, now_us: int, o: Observed) -> None:
+        active, booted = self._active, self._booted
         for w in self.watchdogs:
-            if not (self._booted or w.armed_in_boot):
+            if not (booted or w.armed_in_boot):
                 continue
-            a = self._active.get(w.name)
+            a = active.get(w.name) if active else None
             if w.trips(o):
                 if a is None:
                     a = self._active[w.name] = _Active(now_us, self._references(w, o.health), self._fixes(o.health))
@@ -200,7 +202,10 @@ class Supervisor:
     # -- helpers ---------------------------------------------------------------------------------
     def _entries(self) -> list[tuple[Watchdog, _Active]]:
         """The active watchdogs, in table order."""
-        return [(w, self._active[w.name]) for w in self.watchdogs if w.name in self._active]
+        active = self._active
+        if not active:  # the usual case, asked several times per wheel-loop cycle
+            return []
+        return [(w, active[w.name]) for w in self.watchdogs if w.name in active]
 
     def _latched(self) -> list[tuple[Watchdog, _Active]]:
         return [(w, a) for w, a in self._entries() if self._is_latched(w, a)]

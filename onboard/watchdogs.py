@@ -104,6 +104,8 @@ class Observed:
     awaiting_update_us: int = 0
 
 
+# A check reads `o.health.x` itself rather than through a wrapper: the supervisor asks every check on
+# every wheel-loop cycle, and a second call per check cost a sixth of its time (onboard cost, issue 4).
 Check = Callable[[Observed], bool]
 
 
@@ -138,10 +140,6 @@ def _ms(us: int) -> str:
     return f"{us / 1000:g} ms"
 
 
-def _h(check: Callable[[Health], bool]) -> Check:
-    return lambda o: check(o.health)
-
-
 _ESCALATE = f"; escalates to FAULT after {ESCALATE_AFTER_S:g} s"
 
 WATCHDOGS: tuple[Watchdog, ...] = (
@@ -152,13 +150,13 @@ WATCHDOGS: tuple[Watchdog, ...] = (
         "as the master reports it",
         ("nodeId", "<drive>"),
         "resume once every drive is heard again; the master resets the drive's fault and enables all four",
-        trips=_h(lambda h: bool(h.drive_faults)), clears=_h(lambda h: not h.drive_faults),
-        resumable=_h(lambda h: h.drives_recoverable), armed_in_boot=True, per_drive=True),
+        trips=lambda o: bool(o.health.drive_faults), clears=lambda o: not o.health.drive_faults,
+        resumable=lambda o: o.health.drives_recoverable, armed_in_boot=True, per_drive=True),
     Watchdog(
         "estop_monitor", "e-stop chain monitor frames (ESTOP_STATUS)", f"{rates.SENSOR_STALE_TIMEOUT_MS} ms",
         Reaction.QUICK_STOP, "sensorStale", "e-stop monitor frames stopped arriving", ("sensor", "estop"),
         "resume once its frames arrive again (an unknown e-stop counts as pressed)",
-        trips=_h(lambda h: not h.estop_fresh), clears=_h(lambda h: h.estop_fresh)),
+        trips=lambda o: not o.health.estop_fresh, clears=lambda o: o.health.estop_fresh),
     Watchdog(
         "motion_command", "the wheel setpoints from the motion layer (its cycles completed)",
         f"{MOTION_STALE_PERIODS} motion periods ({_ms(MOTION_STALE_PERIODS * MOTION_PERIOD_US)})",
@@ -170,32 +168,32 @@ WATCHDOGS: tuple[Watchdog, ...] = (
         "lift", "lift table status (LIFT_STATUS)", f"{rates.LIFT_STATUS_STALE_TIMEOUT_MS} ms",
         Reaction.FAULT, "sensorStale", "lift table status stopped arriving", ("sensor", "lift"),
         "resume once LIFT_STATUS arrives again (a table last heard of mid-travel may stand half raised)",
-        trips=_h(lambda h: not h.lift_fresh), clears=_h(lambda h: h.lift_fresh)),
+        trips=lambda o: not o.health.lift_fresh, clears=lambda o: o.health.lift_fresh),
     Watchdog(
         "imu", "IMU frames (IMU_DATA)", f"{rates.SENSOR_STALE_TIMEOUT_MS} ms",
         Reaction.STOP, "sensorStale", "IMU frames stopped arriving", ("sensor", "imu"),
         f"automatic once fresh for {SENSOR_RECOVERY_HOLD_S:g} s" + _ESCALATE,
-        trips=_h(lambda h: not h.imu_fresh), clears=_h(lambda h: h.imu_fresh),
+        trips=lambda o: not o.health.imu_fresh, clears=lambda o: o.health.imu_fresh,
         hold_us=_us(SENSOR_RECOVERY_HOLD_S), escalate_us=_us(ESCALATE_AFTER_S)),
     Watchdog(
         "scanner_stale", "complete laser scans (SCANNER_SCAN)", f"{SCAN_STALE_PERIODS:g} scan periods",
         Reaction.STOP, "sensorStale", "laser scanner scans stopped arriving", ("sensor", "scanner"),
         "automatic once scans arrive, then the protective field's restart delay" + _ESCALATE,
-        trips=_h(lambda h: not h.scanner_fresh), clears=_h(lambda h: h.scanner_fresh),
+        trips=lambda o: not o.health.scanner_fresh, clears=lambda o: o.health.scanner_fresh,
         escalate_us=_us(ESCALATE_AFTER_S), blinds_field=True),
     Watchdog(
         "scanner_covered", "the scan's status bits (window contaminated, safety outputs off)", "one scan",
         Reaction.STOP, "scannerFault", "laser scanner reports a covered window or a fault", ("sensor", "scanner"),
         "automatic once a scan is usable, then the protective field's restart delay" + _ESCALATE,
-        trips=_h(lambda h: not h.scanner_usable), clears=_h(lambda h: h.scanner_usable),
+        trips=lambda o: not o.health.scanner_usable, clears=lambda o: o.health.scanner_usable,
         escalate_us=_us(ESCALATE_AFTER_S), blinds_field=True),
     Watchdog(
         "scanner_frozen", "identical complete scans while the vehicle moves", f"{FROZEN_SCANS_LIMIT} scans in a row",
         Reaction.STOP, "sensorStale", "laser scanner repeats the same scan while the vehicle moves",
         ("sensor", "scanner"),
         "automatic once a scan differs from the one before, then the protective field's restart delay" + _ESCALATE,
-        trips=_h(lambda h: h.moving and h.scanner_repeats >= FROZEN_SCANS_LIMIT),
-        clears=_h(lambda h: h.scanner_repeats == 0),
+        trips=lambda o: o.health.moving and o.health.scanner_repeats >= FROZEN_SCANS_LIMIT,
+        clears=lambda o: o.health.scanner_repeats == 0,
         escalate_us=_us(ESCALATE_AFTER_S), blinds_field=True),
     Watchdog(
         "navigation_command", "the motion layer's target from navigation (its cycles completed)",
@@ -220,23 +218,23 @@ WATCHDOGS: tuple[Watchdog, ...] = (
         f"above {POSITION_STD_LOST_M:g} m (clear below {POSITION_STD_LOST_CLEAR_M:g} m)",
         Reaction.STOP, "localizationLost", "position uncertainty too large to drive", ("component", "localization"),
         "automatic once a floor-code fix brings it back, or by initPosition" + _ESCALATE,
-        trips=_h(lambda h: h.position_std_m > POSITION_STD_LOST_M),
-        clears=_h(lambda h: h.position_std_m < POSITION_STD_LOST_CLEAR_M),
+        trips=lambda o: o.health.position_std_m > POSITION_STD_LOST_M,
+        clears=lambda o: o.health.position_std_m < POSITION_STD_LOST_CLEAR_M,
         escalate_us=_us(ESCALATE_AFTER_S), position_lost=True),
     Watchdog(
         "localization_degraded", "EKF position standard deviation (worst direction)",
         f"above {POSITION_STD_SLOW_M:g} m (clear below {POSITION_STD_SLOW_CLEAR_M:g} m)",
         Reaction.SLOW, "localizationDegraded", f"position uncertain: speed limited to {DEGRADED_SPEED_M_S:g} m/s",
         ("component", "localization"), "automatic once a floor-code fix brings it back, or by initPosition",
-        trips=_h(lambda h: h.position_std_m > POSITION_STD_SLOW_M),
-        clears=_h(lambda h: h.position_std_m < POSITION_STD_SLOW_CLEAR_M), speed_cap_m_s=DEGRADED_SPEED_M_S),
+        trips=lambda o: o.health.position_std_m > POSITION_STD_SLOW_M,
+        clears=lambda o: o.health.position_std_m < POSITION_STD_SLOW_CLEAR_M, speed_cap_m_s=DEGRADED_SPEED_M_S),
     Watchdog(
         "order_update", "an order update while the vehicle stands at the end of its base (horizon not released)",
         f"{ORDER_UPDATE_TIMEOUT_S:g} s",
         Reaction.STOP, "orderUpdateTimeout", "waiting at the end of the base for an order update",
         ("orderId", "<order>"), "automatic once an update releases more nodes, or the order is cancelled",
         trips=lambda o: o.awaiting_update_us > _us(ORDER_UPDATE_TIMEOUT_S),
-        clears=_h(lambda h: h.awaiting_update is None)),
+        clears=lambda o: o.health.awaiting_update is None),
 )
 
 WATCHDOG_BY_NAME: dict[str, Watchdog] = {w.name: w for w in WATCHDOGS}

@@ -8,6 +8,7 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
+from onboard import ekf as ekf_module
 from onboard.ekf import EkfParams, PlanarEkf, gate_threshold
 
 DT_S = 0.01  # the 100 Hz estimation group
@@ -352,3 +353,16 @@ def test_position_std_is_the_largest_eigenvalue_of_the_position_block() -> None:
         ekf.predict(DT_S)  # uncertainty grows, correlated between x and y as the heading turns
     block = ekf.covariance[:2, :2]
     assert ekf.position_std_m == pytest.approx(math.sqrt(np.linalg.eigvalsh(block)[-1]), rel=1e-9)
+
+
+def test_the_ekf_s_solve_is_numpy_s_bit_for_bit_and_still_refuses_a_singular_system() -> None:
+    rng = np.random.default_rng(6)
+    for n in (1, 3, 4):
+        for _ in range(50):
+            m = rng.normal(size=(n, n))
+            s = m @ m.T + n * np.eye(n)  # symmetric positive definite, as an innovation covariance
+            for b in (rng.normal(size=n), rng.normal(size=(n, 9)), rng.normal(size=(9, n)).T):
+                assert ekf_module._solve(s, b).tobytes() == np.linalg.solve(s, b).tobytes()
+    # The one difference: numpy's invalid-value warning from the first try comes before the same error.
+    with pytest.warns(RuntimeWarning), pytest.raises(np.linalg.LinAlgError):
+        ekf_module._solve(np.zeros((3, 3)), np.ones(3))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -73,3 +75,15 @@ def test_saturate_keeps_direction_and_puts_fastest_wheel_at_the_limit() -> None:
         assert 0.0 < scale < 1.0
         np.testing.assert_allclose(out, scale * original, atol=1e-12)
         assert np.max(np.abs(KIN.inverse(*out))) == pytest.approx(limit_rad_s, rel=1e-12)
+
+
+def test_saturation_and_forward_on_plain_floats_match_the_array_forms() -> None:
+    rng = np.random.default_rng(5)
+    for vx, vy, w in rng.uniform(-3.0, 3.0, (200, 3)).tolist():
+        fastest = float(np.max(np.abs(KIN.inverse(vx, vy, w))))
+        expected = (vx, vy, w) if fastest <= 12.0 else tuple(v * (12.0 / fastest) for v in (vx, vy, w))
+        assert KIN.saturate(vx, vy, w, 12.0) == expected
+        wheels = KIN.inverse(vx, vy, w)
+        assert KIN.forward_speeds(*wheels.tolist()) == KIN.forward(wheels)
+    # np.max kept a NaN, so the twist comes back NaN rather than unscaled
+    assert all(math.isnan(v) for v in KIN.saturate(float("nan"), 0.0, 0.0, 12.0))

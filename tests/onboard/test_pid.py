@@ -152,3 +152,17 @@ def test_wheel_bank_runs_four_independent_loops() -> None:
         bank.update(np.zeros(3), np.zeros(4), 0.01)
     with pytest.raises(ValueError):
         WheelPidBank([PidGains(1.0, 0.0, 0.0)] * 3)
+
+
+def test_the_wheel_loop_s_plain_float_update_gives_the_array_update_bit_for_bit() -> None:
+    gains = PidGains(kp=6.0, ki=60.0, kd=0.1, feedforward_gain=0.05, output_limit=20.0, derivative_filter_s=0.01)
+    arrays, floats = WheelPidBank(gains), WheelPidBank(gains)
+    rng = np.random.default_rng(3)
+    for _ in range(400):  # through saturation (setpoints up to 30 rad/s) and back
+        setpoints, measured, feedforward = rng.uniform(-30, 30, 4), rng.uniform(-30, 30, 4), rng.uniform(-1, 1, 4)
+        expected = arrays.update(setpoints, measured, DT_S, feedforward)
+        got = floats.update_floats(setpoints.tolist(), measured.tolist(), DT_S, feedforward.tolist())
+        assert [v.hex() for v in got] == [float(v).hex() for v in expected]
+    assert [c.integral for c in floats.controllers] == [c.integral for c in arrays.controllers]
+    with pytest.raises(ValueError):
+        floats.update_floats([0.0] * 3, [0.0] * 4, DT_S, [0.0] * 4)

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from interfaces.vehicle import DEFAULT_VEHICLE_FILE, load_vehicle
+from onboard import protective_field
 from onboard.protective_field import FieldLatch, FieldState, FieldVerdict, ProtectiveField
 from onboard.static_map import StaticMap
 
@@ -126,3 +128,53 @@ def test_a_wall_beside_a_diagonal_start_is_not_in_the_way() -> None:
     # straight at it: 0.2 m of travel left, enough for a start at 0.3 m/s (0.09 m), not for 1 m/s
     assert field().evaluate(wall, STILL, (0.3, 0.0, 0.0)).state is FieldState.WARNING
     assert field().evaluate(wall, (1.0, 0.0, 0.0), (1.0, 0.0, 0.0)).state is FieldState.PROTECTIVE
+
+
+def _bits(v: FieldVerdict) -> tuple[str, str, str | None]:
+    """A verdict down to the bits of its floats (float.hex keeps the sign of a zero)."""
+    return str(v.state), float(v.speed_limit_m_s).hex(), None if v.nearest_ahead_m is None else \
+        float(v.nearest_ahead_m).hex()
+
+
+def test_the_plain_float_lane_gives_the_numpy_lane_bit_for_bit() -> None:
+    # Random small scans around the vehicle, among mapped shelves, in random and in axis-parallel
+    # directions (one axis skipped by the slab test), plus returns exactly on the margin-grown box's
+    # edges (a zero travel whose sign comes from numpy's tie rules): every verdict must match.
+    rng = np.random.default_rng(4)
+    shelves = StaticMap([(6.6, 6.4, 1.5, 0.4, 0.0), (3.0, 4.0, 0.5, 0.5, 0.7), (8.0, 3.0, 2.0, 0.3, -0.2)],
+                        (20.0, 20.0))
+    f = ProtectiveField(SPEC.safety, SPEC.chassis, SPEC.scanner, SPEC.limits.max_speed_m_s, shelves)
+    margin = SPEC.safety.protective_margin_m
+    edge_x, edge_y = f.half_length_m + margin, f.half_width_m + margin
+    directions = [(1.0, 0.0), (0.0, -1.0), (-1.0, 0.0)] + [
+        (math.cos(a), math.sin(a)) for a in rng.uniform(-math.pi, math.pi, 60)]
+    states = set()
+    for i, (ux, uy) in enumerate(directions):
+        n = int(rng.integers(0, 30))
+        px, py = rng.uniform(-4.0, 4.0, n), rng.uniform(-4.0, 4.0, n)
+        if i % 4 == 0:  # returns on the box's edges, both signs
+            px = np.concatenate([px, [edge_x, -edge_x, 0.3, -0.2]])
+            py = np.concatenate([py, [0.1, -0.1, edge_y, -edge_y]])
+        speed = float(rng.uniform(0.05, 1.0))
+        pose = (float(rng.uniform(2.0, 9.0)), float(rng.uniform(2.0, 7.0)), float(rng.uniform(-math.pi, math.pi)))
+        for with_pose in (pose, None):
+            floats = f._lane_floats(px, py, ux, uy, speed, with_pose)
+            saved = protective_field.PLAIN_FLOAT_MAX_RETURNS
+            protective_field.PLAIN_FLOAT_MAX_RETURNS = -1  # the numpy path for any scan
+            try:
+                arrays = f._lane(px, py, ux, uy, speed, with_pose)
+            finally:
+                protective_field.PLAIN_FLOAT_MAX_RETURNS = saved
+            assert _bits(floats) == _bits(arrays), (i, with_pose)
+            states.add(floats.state)
+    assert states == set(FieldState)  # every verdict was exercised
+
+
+def test_the_plain_float_box_travel_keeps_numpy_s_signed_zeros() -> None:
+    # On the edge the entry distance is a zero; which zero comes out depends on np.maximum's tie rule.
+    px = np.array([0.6, -0.6, 0.6, 0.0, 2.0, -3.0])
+    py = np.array([0.0, 0.4, -0.4, 0.4, 0.0, 0.2])
+    for ux, uy in ((1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0), (0.6, -0.8), (-0.8, 0.6)):
+        expected = protective_field._box_travel_m(px, py, ux, uy, 0.6, 0.4)
+        got = protective_field._box_travel_floats(px.tolist(), py.tolist(), ux, uy, 0.6, 0.4)
+        assert [v.hex() for v in got] == [float(v).hex() for v in expected], (ux, uy)
