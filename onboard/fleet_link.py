@@ -3,8 +3,10 @@
 Subscribes to its `order` and `instantActions` topics, publishes `state`, `visualization`,
 `connection` (backed by a liveliness token: if the vehicle dies, the token goes and the fleet sees
 CONNECTIONBROKEN, as MQTT's last will does) and `factsheet`. Every message sent is built from the
-typed messages and validates against the official schemas; every message received is validated and
-a malformed one becomes a reason in `rejected` instead of an exception.
+typed messages and validates against the official schemas (the tests prove it, for every message type
+fully populated and for what a SIL run sends; the send path does not validate: it runs in the onboard
+cycle, decision 59); every message received is validated and a malformed one becomes a reason in
+`rejected` instead of an exception.
 """
 
 from __future__ import annotations

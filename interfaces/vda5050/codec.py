@@ -9,9 +9,14 @@ from __future__ import annotations
 
 import json
 import math
+import types
+import typing
+from collections.abc import Callable
+from json.encoder import encode_basestring
 from typing import Any, Literal, overload
 
 from interfaces.vda5050.messages import (
+    _STATE_NODE_POSITION_KEYS,
     MESSAGE_TYPES,
     BlockingType,
     Connection,
@@ -20,9 +25,13 @@ from interfaces.vda5050.messages import (
     InstantActions,
     Message,
     Node,
+    NodeState,
     Order,
     State,
     Visualization,
+    _field_codecs,
+    _Json,
+    _plain,
 )
 from interfaces.vda5050.topics import Topic
 from interfaces.vda5050.validation import MessageRejected, field_path, validate
@@ -37,9 +46,125 @@ _BLOCKING_TYPES = frozenset(b.value for b in BlockingType)
 
 
 def encode(message: Message) -> bytes:
-    """Compact UTF-8 JSON of `message.to_dict()`. NaN and infinity raise ValueError (§6.1.4)."""
+    """Compact UTF-8 JSON of `message.to_dict()`. NaN and infinity raise ValueError (§6.1.4).
+
+    Written by a generated per-class encoder (`_fast_encoder`) that gives the same bytes as
+    `encode_reference` without building the dict: the state is sent on the fleet link's cycle, which
+    coincides with every other onboard group (issue 4's p99, decision 59)."""
+    return _fast_encoder(type(message))(message).encode("utf-8")
+
+
+def encode_reference(message: Message) -> bytes:
+    """The definition of the wire format `encode` writes: json.dumps of `to_dict()`, compact."""
     text = json.dumps(message.to_dict(), separators=(",", ":"), ensure_ascii=False, allow_nan=False)
     return text.encode("utf-8")
+
+
+# ---------------------------------------------------------------------------------------------------
+# Generated encoders. One function per class, written from its field codecs, adds ',"key":value' for
+# each field that is not None, in field order, as `to_dict` and json.dumps do. A value is written by
+# the json module's own C routines (encode_basestring, float.__repr__, int.__repr__: what json.dumps
+# calls) when its class is the one the field declares (a StrEnum and numpy.float64 count); anything
+# else (an int in a float field, a raw JSON dict, a str subclass with its own __str__, a nested object
+# of another class) goes through `_plain` and json.dumps with `encode`'s options, which writes a value
+# the same alone as inside the document. The key filters of NodeState.to_dict and
+# Visualization.to_dict are repeated in _KEPT_KEYS; a class with any other to_dict of its own is
+# written by it. tests/interfaces/vda5050/test_vda5050_fast_encode.py compares the bytes with
+# `encode_reference` for every message type with every optional field set, and off the fast paths.
+
+_dumps = json.JSONEncoder(separators=(",", ":"), ensure_ascii=False, allow_nan=False).encode
+_Encoder = Callable[[Any], str]
+# (class, JSON key) -> the keys of that nested object the class's own to_dict keeps, as it filters them.
+_KEPT_KEYS: dict[tuple[type[Any], str], Callable[[str], bool]] = {
+    (NodeState, "nodePosition"): _STATE_NODE_POSITION_KEYS.__contains__,
+    (Visualization, "agvPosition"): lambda key: key != "mapDescription",
+}
+_FILTERING_CLASSES = frozenset(cls for cls, _ in _KEPT_KEYS)
+_ENCODERS: dict[tuple[type[Any], Callable[[str], bool] | None], _Encoder] = {}
+
+
+def _plain_dumps(value: Any) -> str:
+    # As to_dict: its _plain first (str() of a str subclass, copies of dict and list), then json.dumps.
+    return _dumps(_plain(value))
+
+
+def _dumps_dict(obj: Any) -> str:
+    return _dumps(obj.to_dict())
+
+
+def _fast_encoder(cls: type[Any], kept: Callable[[str], bool] | None = None) -> _Encoder:
+    encoder = _ENCODERS.get((cls, kept))
+    if encoder is None:
+        if cls.to_dict is not _Json.to_dict and cls not in _FILTERING_CLASSES:
+            # A to_dict this generator does not know: use it.
+            encoder = _dumps_dict if kept is None else _filtered_dumps(kept)
+        else:
+            encoder = _generate(cls, kept)
+        _ENCODERS[(cls, kept)] = encoder
+    return encoder
+
+
+def _scalar_expression(base: Any) -> str:
+    """Python source that writes the field's value `v`, exact for the declared class, else json.dumps."""
+    if base is str:
+        # A StrEnum's str() is its content, which encode_basestring writes; another str subclass's may not be.
+        return "_str(v) if v.__class__ is str or (isinstance(v, str) and v.__class__.__str__ is _str_str) " \
+            "else _plain(v)"
+    if base is float:  # json.dumps writes float.__repr__ of any float (numpy.float64 too) and refuses NaN, inf
+        return "_float(v) if isinstance(v, float) and _finite(v) else _plain(v)"
+    if base is bool:
+        return "('true' if v else 'false') if v.__class__ is bool else _plain(v)"
+    if base is int:
+        return "_int(v) if v.__class__ is int else _plain(v)"
+    return "_plain(v)"
+
+
+def _generate(cls: type[Any], kept: Callable[[str], bool] | None) -> _Encoder:
+    hints = typing.get_type_hints(cls)
+    env: dict[str, Any] = {"_str": encode_basestring, "_float": float.__repr__, "_int": int.__repr__,
+                           "_plain": _plain_dumps, "_dict": _dumps_dict, "_str_str": str.__str__,
+                           "_finite": math.isfinite}
+    # Each field adds ',"key":value' to one string (in-place concatenation, no list to join); the
+    # leading comma goes at the end.
+    lines = [f"def encode_{cls.__name__}(o):", "    s = ''"]
+    for i, codec in enumerate(_field_codecs(cls)):
+        if kept is not None and not kept(codec.key):
+            continue
+        key = "," + json.dumps(codec.key) + ":"
+        lines += [f"    v = o.{codec.attribute}", "    if v is not None:"]
+        if codec.nested is None:
+            hint = hints[codec.attribute]
+            options = typing.get_args(hint) if isinstance(hint, types.UnionType) else (hint,)
+            base = next(option for option in options if option is not type(None))
+            lines.append(f"        s += {key!r} + ({_scalar_expression(base)})")
+            continue
+        env[f"_cls{i}"] = codec.nested
+        env[f"_enc{i}"] = _fast_encoder(codec.nested, _KEPT_KEYS.get((cls, codec.key)))
+        # A nested object of another class: its own to_dict (filtered where this class filters), as
+        # the reference does.
+        filtered = _KEPT_KEYS.get((cls, codec.key))
+        env[f"_other{i}"] = _dumps_dict if filtered is None else _filtered_dumps(filtered)
+        if codec.is_list:
+            item = f"_enc{i}(x) if x.__class__ is _cls{i} else _other{i}(x)"
+            lines.append(f"        s += {key!r} + '[' + ','.join([{item} for x in v]) + ']'")
+        else:
+            lines.append(f"        s += {key!r} + (_enc{i}(v) if v.__class__ is _cls{i} else _other{i}(v))")
+    lines.append("    return '{' + s[1:] + '}'")
+    # Source built from the field codecs above, no outside input.
+    exec(compile("\n".join(lines), f"<vda5050 encoder {cls.__name__}>", "exec"), env)
+    encoder: _Encoder = env[f"encode_{cls.__name__}"]
+    return encoder
+
+
+def _filtered_dumps(kept: Callable[[str], bool]) -> _Encoder:
+    def dumps(obj: Any) -> str:
+        return _dumps({k: v for k, v in obj.to_dict().items() if kept(k)})
+    return dumps
+
+
+# Generated at import (18 ms measured, loaded machine), not in the first fleet-link cycle that sends.
+for _cls in MESSAGE_TYPES.values():
+    _fast_encoder(_cls)
 
 
 @overload

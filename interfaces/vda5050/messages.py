@@ -590,3 +590,13 @@ MESSAGE_TYPES: dict[Topic, type[Message]] = {
     Topic.CONNECTION: Connection,
     Topic.FACTSHEET: Factsheet,
 }
+
+
+def warm_up_codecs() -> int:
+    """Derive the field codecs of every message class now rather than on first use (~35 ms in all on a
+    loaded machine: a real-time task pays it before its deadlines start). Returns the classes prepared."""
+    classes = [value for value in globals().values()
+               if isinstance(value, type) and issubclass(value, _Json) and dataclasses.is_dataclass(value)]
+    for cls in classes:
+        _field_codecs(cls)
+    return len(classes)
