@@ -26,6 +26,11 @@ FLEET_FIELDS = {
     "battery_capacity_ah",
     "payload_kg",
     "swap_stations",
+    "base_nodes",
+    "hazard_separation_hops",
+    "hazard_separation_m",
+    "deadlock_wait_s",
+    "reroute_after_s",
 }
 STATION_FIELDS = {"node", "capacity", "swap_time_s"}
 DEFAULT_SWAP_TIME_S = 120.0  # seed 000's Table 4
@@ -60,11 +65,22 @@ class FleetConfig:
     battery_capacity_ah: float = 40.0
     payload_kg: float = 40.0  # w of eq. (17) for a task (a tote rack; tasks carry no weight of their own)
     swap_stations: tuple[SwapStationSpec, ...] = ()
+    # Traffic (decision 53): an order releases the route this many nodes past the vehicle's node (the
+    # base), the rest is the horizon; the base grows by order updates as the vehicle advances.
+    base_nodes: int = 3
+    # A vehicle carrying a hazardous load keeps every other routed vehicle this far away: graph hops, or
+    # metres along the lanes when hazard_separation_m is set (then hops are not used).
+    hazard_separation_hops: int = 2
+    hazard_separation_m: float | None = None
+    deadlock_wait_s: float = 2.0  # a wait-for cycle of standing vehicles this old is a deadlock
+    reroute_after_s: float = 5.0  # a vehicle held up this long by one that stands idle is routed around it
 
 
 def fleet_config_from_fields(f: Fields) -> FleetConfig:
     f.reject_unknown(FLEET_FIELDS)
     defaults = FleetConfig()
+    if f.has("hazard_separation_hops") and f.has("hazard_separation_m"):
+        raise f.error("hazard_separation_m", "the separation in hops or in metres, not both")
     manufacturer = f.string("manufacturer_filter") if f.has("manufacturer_filter") else None
     return FleetConfig(
         manufacturer_filter=manufacturer,
@@ -81,6 +97,11 @@ def fleet_config_from_fields(f: Fields) -> FleetConfig:
         battery_capacity_ah=f.positive("battery_capacity_ah", defaults.battery_capacity_ah),
         payload_kg=f.number("payload_kg", defaults.payload_kg, min_value=0.0),
         swap_stations=_swap_stations(f),
+        base_nodes=f.integer("base_nodes", defaults.base_nodes, min_value=1),
+        hazard_separation_hops=f.integer("hazard_separation_hops", defaults.hazard_separation_hops, min_value=1),
+        hazard_separation_m=f.positive("hazard_separation_m") if f.has("hazard_separation_m") else None,
+        deadlock_wait_s=f.positive("deadlock_wait_s", defaults.deadlock_wait_s),
+        reroute_after_s=f.positive("reroute_after_s", defaults.reroute_after_s),
     )
 
 

@@ -115,14 +115,18 @@ def _submit(manager: FleetManager, payload: bytes) -> bytes:
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         return _error(f"request is not JSON: {exc}")
     if not isinstance(request, dict):
-        return _error('request must be a JSON object {"from": node, "to": node, "task_id": optional}')
+        return _error('request must be a JSON object {"from": node, "to": node, "task_id": optional, '
+                      '"hazardous": optional}')
     from_node, to_node, task_id = request.get("from"), request.get("to"), request.get("task_id")
+    hazardous = request.get("hazardous", False)
     if not isinstance(from_node, str) or not isinstance(to_node, str):
         return _error('request needs "from" and "to" node ids (strings)')
     if task_id is not None and not isinstance(task_id, str):
         return _error('"task_id" must be a string when given')
+    if not isinstance(hazardous, bool):
+        return _error('"hazardous" must be true or false when given')
     try:
-        task = manager.submit_task(from_node, to_node, task_id)
+        task = manager.submit_task(from_node, to_node, task_id, hazardous=hazardous)
     except ValueError as exc:
         return _error(str(exc))
     return json.dumps({"task_id": task.task_id, "state": str(task.state)}).encode("utf-8")
@@ -156,7 +160,8 @@ def query_handler(manager: FleetManager) -> QueryHandler:
         if key == TASKS_KEY:
             return json.dumps([t.to_dict() for t in manager.tasks()]).encode("utf-8")
         if key == VEHICLES_KEY:
-            return json.dumps([v.to_dict() for v in manager.vehicles()]).encode("utf-8")
+            return json.dumps([{**v.to_dict(), "traffic": manager.traffic_view(v.serial_number)}
+                               for v in manager.vehicles()]).encode("utf-8")
         if key == STATIONS_KEY:
             return _stations(manager, payload)
         return _error(f"unknown request key {key!r}")
@@ -340,11 +345,15 @@ def submit_task_remote(
     timeout_s: float = 5.0,
     task_id: str | None = None,
     session: zenoh.Session | None = None,
+    hazardous: bool = False,
 ) -> dict[str, Any]:
-    """Submit a task; returns {"task_id", "state"}, or {"error"} when the daemon refused it."""
+    """Submit a task (a hazardous one keeps the fleet's separation while carried); returns {"task_id",
+    "state"}, or {"error"} when the daemon refused it."""
     request: dict[str, Any] = {"from": from_node, "to": to_node}
     if task_id is not None:
         request["task_id"] = task_id
+    if hazardous:
+        request["hazardous"] = True
     reply = _request(endpoint, SUBMIT_KEY, json.dumps(request).encode("utf-8"), timeout_s, session)
     if not isinstance(reply, dict):
         raise RuntimeError(f"fleet manager at {endpoint}: unexpected reply {reply!r}")

@@ -13,4 +13,9 @@ fleet:
   state_timeout_s: 5.0                 # a vehicle whose last state is older gets no new order
   order_ack_timeout_s: 5.0             # an order the vehicle's states do not show by then counts as lost
   max_attempts: 3                      # orders per task before it is marked FAILED
+  base_nodes: 3                        # nodes released past the vehicle's node; the rest is the horizon
+  hazard_separation_hops: 2            # a hazardous load keeps other routed vehicles this many hops away
+  # hazard_separation_m: 4.0           # ... or this far along the lanes (replaces the hops)
+  deadlock_wait_s: 2.0                 # standing vehicles waiting on each other this long: a deadlock
+  reroute_after_s: 5.0                 # held up this long by an idle vehicle: routed around it
   # manufacturer_filter: acme          # only vehicles of this manufacturer

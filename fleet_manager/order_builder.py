@@ -1,6 +1,14 @@
-"""VDA 5050 orders (and the cancelOrder instant action) for a planned transport route."""
+"""VDA 5050 orders (and the cancelOrder instant action) for a planned transport route.
+
+The builders make the whole route with every node released; `release_slice` cuts from it what one
+message carries: a first order (from the vehicle's node) or an order update (from the stitching node,
+the last base node the vehicle holds, §6.6.2), with the base released up to the decision point and the
+rest of the route as the unreleased horizon.
+"""
 
 from __future__ import annotations
+
+import dataclasses
 
 from interfaces.layout import Layout
 from interfaces.vda5050 import (
@@ -57,9 +65,10 @@ def build_order(
     path: list[str],
     layout: Layout,
     *,
-    pick_node: str,
+    pick_node: str | None,
     drop_node: str,
     max_speed_m_s: float,
+    first_sequence_id: int = 0,
     allowed_deviation_xy_m: float = 0.05,
     allowed_deviation_theta_rad: float = 0.1,
     pass_through_deviation_xy_m: float = 0.3,
@@ -68,7 +77,8 @@ def build_order(
     station_type: str = "floor",
     load_type: str = "EPAL",
 ) -> Order:
-    """The whole route released at once: pick on the first visit of `pick_node`, drop at the end.
+    """The whole route released at once: pick on the first visit of `pick_node` (None: the pick is done
+    already, e.g. a restarted manager rebuilding the rest of an order), drop at the end.
 
     The path starts at the node the vehicle stands on; it must end at `drop_node`. Nodes where the
     vehicle stops (actions, the end) carry the node's heading and the tight deviation range; nodes it
@@ -82,16 +92,17 @@ def build_order(
             raise ValueError(f"order {order_id}: node {node_id!r} is not in layout {layout.name!r}")
     if path[-1] != drop_node:
         raise ValueError(f"order {order_id}: path ends at {path[-1]!r}, not at the drop node {drop_node!r}")
-    if pick_node not in path:
-        raise ValueError(f"order {order_id}: pick node {pick_node!r} is not on the path {path}")
-    pick_index = path.index(pick_node)
-    stops = {pick_index: [_load_action(actions.PICK, pick_action_id(order_id), pick_duration_s, station_type,
-                                       load_type)]}
+    stops: dict[int, list[Action]] = {}
+    if pick_node is not None:
+        if pick_node not in path:
+            raise ValueError(f"order {order_id}: pick node {pick_node!r} is not on the path {path}")
+        stops[path.index(pick_node)] = [_load_action(actions.PICK, pick_action_id(order_id), pick_duration_s,
+                                                     station_type, load_type)]
     stops.setdefault(len(path) - 1, []).append(
         _load_action(actions.DROP, drop_action_id(order_id), drop_duration_s, station_type, load_type))
     return _route_order(header_id, timestamp, manufacturer, serial_number, order_id, order_update_id, path, layout,
                         stops, max_speed_m_s, allowed_deviation_xy_m, allowed_deviation_theta_rad,
-                        pass_through_deviation_xy_m)
+                        pass_through_deviation_xy_m, first_sequence_id)
 
 
 def build_swap_order(
@@ -127,6 +138,28 @@ def build_swap_order(
                         pass_through_deviation_xy_m)
 
 
+def build_move_order(
+    header_id: int,
+    timestamp: str,
+    manufacturer: str,
+    serial_number: str,
+    order_id: str,
+    path: list[str],
+    layout: Layout,
+    *,
+    max_speed_m_s: float,
+    allowed_deviation_xy_m: float = 0.05,
+    allowed_deviation_theta_rad: float = 0.1,
+    pass_through_deviation_xy_m: float = 0.3,
+) -> Order:
+    """Drive to the path's end and stop there, no actions: an idle vehicle moved out of the way (decision 56)."""
+    if not path:
+        raise ValueError(f"order {order_id}: empty path")
+    return _route_order(header_id, timestamp, manufacturer, serial_number, order_id, 0, path, layout, {},
+                        max_speed_m_s, allowed_deviation_xy_m, allowed_deviation_theta_rad,
+                        pass_through_deviation_xy_m)
+
+
 def _route_order(
     header_id: int,
     timestamp: str,
@@ -141,8 +174,12 @@ def _route_order(
     allowed_deviation_xy_m: float,
     allowed_deviation_theta_rad: float,
     pass_through_deviation_xy_m: float,
+    first_sequence_id: int = 0,
 ) -> Order:
-    """The whole route released at once, `stops[i]` the actions at path index i."""
+    """The whole route released at once, `stops[i]` the actions at path index i; node i takes
+    sequenceId first_sequence_id + 2 i."""
+    if first_sequence_id < 0 or first_sequence_id % 2:
+        raise ValueError(f"order {order_id}: first sequenceId {first_sequence_id} must be even and >= 0")
     for node_id in path:
         if node_id not in layout.nodes:
             raise ValueError(f"order {order_id}: node {node_id!r} is not in layout {layout.name!r}")
@@ -154,7 +191,7 @@ def _route_order(
         nodes.append(
             Node(
                 node_id=node_id,
-                sequence_id=2 * i,
+                sequence_id=first_sequence_id + 2 * i,
                 released=True,
                 actions=node_actions,
                 node_position=NodePosition(
@@ -178,7 +215,7 @@ def _route_order(
         edges.append(
             Edge(
                 edge_id=lane.edge_id,
-                sequence_id=2 * i + 1,
+                sequence_id=first_sequence_id + 2 * i + 1,
                 released=True,
                 start_node_id=a,
                 end_node_id=b,
@@ -199,6 +236,26 @@ def _route_order(
         nodes=nodes,
         edges=edges,
     )
+
+
+def release_slice(
+    order: Order, first_index: int, base_end: int, order_update_id: int, header_id: int, timestamp: str
+) -> Order:
+    """What one message of `order` (a whole route, as the builders make it) carries.
+
+    Nodes from `first_index` on: released up to `base_end` (the decision point), the horizon after it
+    unreleased; an edge is released when its end node is. `first_index` 0 with update id 0 is the first
+    order; an update starts at the previous decision point, the stitching node, whose content the
+    vehicle keeps from the first message (§6.6.2), and carries an incremented orderUpdateId.
+    """
+    if not 0 <= first_index <= base_end < len(order.nodes):
+        raise ValueError(f"order {order.order_id}: base {first_index}..{base_end} outside {len(order.nodes)} nodes")
+    nodes = [dataclasses.replace(n, released=first_index + i <= base_end)
+             for i, n in enumerate(order.nodes[first_index:])]
+    edges = [dataclasses.replace(e, released=first_index + i + 1 <= base_end)
+             for i, e in enumerate(order.edges[first_index:])]
+    return dataclasses.replace(order, header_id=header_id, timestamp=timestamp, order_update_id=order_update_id,
+                               nodes=nodes, edges=edges)
 
 
 def build_instant_action(

@@ -15,7 +15,11 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+# Each step from version n to n + 1 (a file of an older fleet manager is migrated in place, once):
+_MIGRATIONS = {
+    1: ("ALTER TABLE tasks ADD COLUMN hazardous INTEGER NOT NULL DEFAULT 0",),  # issue 6: hazardous loads
+}
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS schema_version (version INTEGER NOT NULL);
@@ -32,7 +36,8 @@ CREATE TABLE IF NOT EXISTS tasks (
     assigned_us INTEGER,
     done_us INTEGER,
     attempts INTEGER NOT NULL DEFAULT 0,
-    last_error TEXT
+    last_error TEXT,
+    hazardous INTEGER NOT NULL DEFAULT 0
 );
 CREATE TABLE IF NOT EXISTS broken_nodes (
     node_id TEXT PRIMARY KEY,
@@ -43,7 +48,7 @@ CREATE TABLE IF NOT EXISTS broken_nodes (
 
 _COLUMNS = (
     "task_id, seq, from_node, to_node, state, created_us, vehicle, order_id, assigned_us, done_us,"
-    " attempts, last_error"
+    " attempts, last_error, hazardous"
 )
 
 
@@ -68,6 +73,7 @@ class TaskRecord:
     done_us: int | None
     attempts: int  # failed attempts so far; the next order is f"{task_id}-{attempts}"
     last_error: str | None
+    hazardous: bool = False  # its vehicle keeps the configured separation from every other while it carries it
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -83,6 +89,7 @@ class TaskRecord:
             "done_us": self.done_us,
             "attempts": self.attempts,
             "last_error": self.last_error,
+            "hazardous": self.hazardous,
         }
 
 
@@ -109,11 +116,17 @@ class TaskStore:
             row = db.execute("SELECT version FROM schema_version").fetchone()
             if row is None:
                 db.execute("INSERT INTO schema_version (version) VALUES (?)", (SCHEMA_VERSION,))
-            elif row[0] != SCHEMA_VERSION:
+            elif row[0] > SCHEMA_VERSION or row[0] not in (*_MIGRATIONS, SCHEMA_VERSION):
                 raise RuntimeError(
                     f"task store {self.path}: schema version {row[0]},"
-                    f" this fleet manager reads version {SCHEMA_VERSION}"
+                    f" this fleet manager reads versions 1 to {SCHEMA_VERSION}"
                 )
+            else:
+                # In the same transaction as the schema check: a crash mid-migration leaves the old file.
+                for version in range(row[0], SCHEMA_VERSION):
+                    for statement in _MIGRATIONS[version]:
+                        db.execute(statement)
+                db.execute("UPDATE schema_version SET version = ?", (SCHEMA_VERSION,))
             db.execute("INSERT OR IGNORE INTO counters (name, value) VALUES ('task', 0)")
 
     @contextmanager
@@ -129,7 +142,8 @@ class TaskStore:
     def journal_mode(self) -> str:
         return str(self._db.execute("PRAGMA journal_mode").fetchone()[0])
 
-    def add(self, from_node: str, to_node: str, created_us: int, task_id: str | None = None) -> TaskRecord:
+    def add(self, from_node: str, to_node: str, created_us: int, task_id: str | None = None,
+            hazardous: bool = False) -> TaskRecord:
         with self._transaction() as db:
             seq = db.execute("SELECT value FROM counters WHERE name = 'task'").fetchone()[0] + 1
             if task_id is None:
@@ -144,9 +158,9 @@ class TaskStore:
                 raise ValueError(f"task id {task_id!r} already exists")
             db.execute("UPDATE counters SET value = ? WHERE name = 'task'", (seq,))
             db.execute(
-                "INSERT INTO tasks (task_id, seq, from_node, to_node, state, created_us, attempts)"
-                " VALUES (?, ?, ?, ?, ?, ?, 0)",
-                (task_id, seq, from_node, to_node, str(TaskState.PENDING), created_us),
+                "INSERT INTO tasks (task_id, seq, from_node, to_node, state, created_us, attempts, hazardous)"
+                " VALUES (?, ?, ?, ?, ?, ?, 0, ?)",
+                (task_id, seq, from_node, to_node, str(TaskState.PENDING), created_us, int(hazardous)),
             )
         return self._require(task_id)
 
@@ -257,4 +271,5 @@ def _record(row: tuple[Any, ...]) -> TaskRecord:
         done_us=row[9],
         attempts=row[10],
         last_error=row[11],
+        hazardous=bool(row[12]),
     )

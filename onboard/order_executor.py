@@ -127,6 +127,8 @@ class OrderExecutor:
         self._running: list[_RunningAction] = []
         self._node_actions: dict[int, list[Action]] = {}  # sequence id -> actions, from the first order
         self.events = 0  # increments on every change the fleet should hear about at once
+        self.orders_started = 0  # new orders accepted (a new orderId)
+        self.updates_accepted = 0  # order updates stitched on (same orderId, higher orderUpdateId)
 
     # -- queries --------------------------------------------------------------------------------
     @property
@@ -209,6 +211,7 @@ class OrderExecutor:
         return True
 
     def _start_new(self, order: Order, now_us: int, x_m: float, y_m: float, yaw_rad: float) -> None:
+        self.orders_started += 1
         self.order_id = order.order_id
         self.order_update_id = order.order_update_id
         self.nodes = list(order.nodes)
@@ -222,6 +225,7 @@ class OrderExecutor:
         self.traverse(self.nodes[0], now_us)
 
     def _stitch(self, order: Order) -> None:
+        self.updates_accepted += 1
         self.order_update_id = order.order_update_id
         keep_nodes = [n for n in self.nodes if n.released]
         keep_edges = [e for e in self.edges if e.released]
@@ -229,7 +233,9 @@ class OrderExecutor:
         self.nodes = keep_nodes + list(order.nodes[1:]) if keep_nodes else list(order.nodes[1:])
         self.edges = keep_edges + list(order.edges)
         self._register_actions(order.nodes[1:], order.edges)
-        self.order_errors = []
+        # An update fixes an update that was refused; a malformed message's validationError stays until a
+        # new order is accepted (§6.6.4.1), an update of the running one is not that.
+        self.order_errors = [e for e in self.order_errors if e.error_type == "validationError"]
         self.events += 1
 
     def _register_actions(self, nodes: list[Node], edges: list[Edge]) -> None:

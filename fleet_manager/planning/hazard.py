@@ -121,6 +121,18 @@ class TrajectoryPrediction:
         return [frozenset((p[min(tick, len(p) - 1)],)) for p in self._positions]
 
 
+class RouteSetPrediction:
+    """Each other vehicle may be anywhere on its remaining route at any tick: a plan kept clear of it is
+    clear of the whole route, whenever that vehicle gets where (the fleet manager's dispatch, which
+    knows the others' routes but not when they will be held up)."""
+
+    def __init__(self, routes: Sequence[Sequence[str]]) -> None:
+        self._routes = [frozenset(r) for r in routes]
+
+    def nodes_at(self, tick: int) -> list[frozenset[str]]:
+        return list(self._routes)
+
+
 class ConstantVelocityPrediction:
     """The others' motion extrapolated from what was observed up to `now`: each keeps its jump rate (jumps
     over the last `window_ticks`) and its heading; it goes straight on where the graph lets it and may take

@@ -72,12 +72,13 @@ def test_submit_and_list_over_zenoh_then_stop(daemon: RunningDaemon, tmp_path: P
 
     reply = submit_task_remote(daemon.endpoint, "A1", "C3")
     assert reply == {"task_id": "T0001", "state": "PENDING"}
+    assert submit_task_remote(daemon.endpoint, "B1", "B3", hazardous=True) == {"task_id": "T0002", "state": "PENDING"}
     refused = submit_task_remote(daemon.endpoint, "A1", "Z9")
     assert "Z9" in refused["error"]
 
     tasks = list_tasks_remote(daemon.endpoint)
-    assert [(t["task_id"], t["from_node"], t["to_node"], t["state"]) for t in tasks] == [
-        ("T0001", "A1", "C3", "PENDING")
+    assert [(t["task_id"], t["from_node"], t["to_node"], t["state"], t["hazardous"]) for t in tasks] == [
+        ("T0001", "A1", "C3", "PENDING", False), ("T0002", "B1", "B3", "PENDING", True)
     ]
     assert list_vehicles_remote(daemon.endpoint) == []
 
@@ -86,7 +87,8 @@ def test_submit_and_list_over_zenoh_then_stop(daemon: RunningDaemon, tmp_path: P
     assert not daemon.thread.is_alive()
     store = TaskStore(daemon.config.db_path)  # the task is on disk
     try:
-        assert [(t.task_id, t.state) for t in store.all()] == [("T0001", TaskState.PENDING)]
+        assert [(t.task_id, t.state, t.hazardous) for t in store.all()] == [
+            ("T0001", TaskState.PENDING, False), ("T0002", TaskState.PENDING, True)]
     finally:
         store.close()
 
@@ -107,6 +109,8 @@ def test_example_config_is_valid(tmp_path: Path) -> None:
     assert config.layout_path == (tmp_path / "hil" / "layouts" / "small_warehouse.yaml").resolve()
     assert config.listen == ["tcp/127.0.0.1:7447"] and config.rate_hz == 10.0
     assert config.fleet.dispatcher == "nearest_idle" and config.fleet.max_attempts == 3
+    assert (config.fleet.base_nodes, config.fleet.hazard_separation_hops, config.fleet.hazard_separation_m) == (
+        3, 2, None)
 
 
 @pytest.mark.parametrize(
@@ -148,6 +152,21 @@ def test_example_config_is_valid(tmp_path: Path) -> None:
             "  max_attempts: 0\n",
             "fleet.max_attempts",
         ),
+        (
+            "  layout_path: grid.yaml\n  db_path: t.sqlite\n  listen: [tcp/127.0.0.1:7447]\n",
+            "  base_nodes: 0\n",
+            "fleet.base_nodes",
+        ),
+        (
+            "  layout_path: grid.yaml\n  db_path: t.sqlite\n  listen: [tcp/127.0.0.1:7447]\n",
+            "  hazard_separation_hops: 2\n  hazard_separation_m: 3.0\n",
+            "fleet.hazard_separation_m",
+        ),
+        (
+            "  layout_path: grid.yaml\n  db_path: t.sqlite\n  listen: [tcp/127.0.0.1:7447]\n",
+            "  hazard_separation_m: -1\n",
+            "fleet.hazard_separation_m",
+        ),
         ("  layout_path: grid.yaml\n  listen: [tcp/127.0.0.1:7447]\n", "", "daemon.db_path"),
         ("  layout_path: grid.yaml\n  db_path: t.sqlite\n  listen: tcp/127.0.0.1:7447\n", "", "daemon.listen"),
     ],
@@ -186,7 +205,10 @@ def test_daemon_drives_a_vehicle_peer_to_done(daemon: RunningDaemon) -> None:
         _wait_for(lambda: len(peer.orders_raw) == 1, peer)
         peer.auto_drive = True
         _wait_for(lambda: list_tasks_remote(daemon.endpoint)[0]["state"] == "DONE", peer)
-        assert len(peer.orders_raw) == 1
+        assert len(peer.orders_raw) == 1  # A1 B1 B2: within the base, no update needed
+        (status,) = list_vehicles_remote(daemon.endpoint)
+        assert status["traffic"]["held_nodes"] == ["B2"] and status["traffic"]["decision_point"] is None
+        assert status["traffic"]["counters"]["reservation_overlaps"] == 0
     finally:
         peer.close()
 

@@ -29,6 +29,8 @@ from interfaces.vda5050 import (
     ConnectionState,
     EdgeState,
     Error,
+    ErrorLevel,
+    ErrorReference,
     HeaderIds,
     InstantActions,
     NodeState,
@@ -106,7 +108,9 @@ class VehiclePeer:
     """A scripted vehicle: publishes state/connection, holds a liveliness token, takes orders.
 
     Orders are accepted on `tick()`; the vehicle then moves one node per `advance()` (or per tick with
-    `auto_drive`). Reaching a node finishes that node's actions.
+    `auto_drive`), never past the last released node. Reaching a node finishes that node's actions.
+    An order update (same orderId, higher orderUpdateId) is stitched on the last released node, as
+    VDA 5050 §6.6.2 asks; one that does not start there is rejected with an orderUpdateError.
     """
 
     def __init__(
@@ -117,7 +121,7 @@ class VehiclePeer:
         self.header_ids = HeaderIds()
         self.orders_raw: list[bytes] = []
         self.instant_actions: list[InstantActions] = []
-        self.order: Order | None = None
+        self.order: Order | None = None  # every node known: the first order's, stitched with its updates
         self.index = 0  # node of self.order last reached
         self.last_node_id = start_node
         self.last_node_sequence_id = 0
@@ -191,21 +195,51 @@ class VehiclePeer:
                 self.order = dataclasses.replace(
                     self.order, nodes=self.order.nodes[: self.index + 1], edges=self.order.edges[: self.index]
                 )
-        if self.auto_drive and self.order is not None and self.index < len(self.order.nodes) - 1:
+        if self.auto_drive and self.order is not None and self.index < self.released_to():
             self.advance()
         if self.publishing:
             self._state_pub.put(encode(self.state()))
 
     def accept(self, order: Order) -> None:
+        current = self.order
+        if current is not None and order.order_id == current.order_id:
+            if order.order_update_id > current.order_update_id:
+                self._stitch(current, order)
+            return
         self.order = order
         self.index = 0
         self.action_status = {a.action_id: ActionStatus.WAITING.value for n in order.nodes for a in n.actions}
         self._reach(0)
 
+    def _stitch(self, current: Order, update: Order) -> None:
+        base = [n for n in current.nodes if n.released]
+        decision = base[-1]
+        first = update.nodes[0]
+        if (first.node_id, first.sequence_id) != (decision.node_id, decision.sequence_id):
+            self.errors = [Error("orderUpdateError", ErrorLevel.WARNING, f"update starts at {first.node_id}",
+                                 error_references=[ErrorReference("orderId", update.order_id)])]
+            return
+        keep = len(base)  # the stitching node keeps its first content
+        self.order = dataclasses.replace(
+            update, nodes=current.nodes[:keep] + update.nodes[1:], edges=current.edges[: keep - 1] + update.edges)
+        for node in update.nodes[1:]:
+            for action in node.actions:
+                self.action_status[action.action_id] = ActionStatus.WAITING.value
+
+    def first_orders(self) -> list[Order]:
+        """The orders received that start an order (orderUpdateId 0), not the updates of one."""
+        orders = [decode(Topic.ORDER, raw) for raw in self.orders_raw]
+        return [o for o in orders if o.order_update_id == 0]
+
+    def released_to(self) -> int:
+        """Index of the last released node (the decision point)."""
+        assert self.order is not None
+        return max(i for i, n in enumerate(self.order.nodes) if n.released)
+
     def advance(self, steps: int = 1) -> None:
         assert self.order is not None
         for _ in range(steps):
-            if self.index < len(self.order.nodes) - 1:
+            if self.index < self.released_to():
                 self._reach(self.index + 1)
 
     def _reach(self, index: int) -> None:

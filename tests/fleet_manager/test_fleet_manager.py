@@ -131,12 +131,17 @@ def test_vehicle_appears_task_dispatched_progress_and_done(bench: Bench) -> None
     assert [a.action_type for a in order.nodes[-1].actions] == ["drop"]
     assigned = _task(manager, "T0001")
     assert (assigned.state, assigned.vehicle, assigned.order_id) == (TaskState.ASSIGNED, "agv1", "T0001-0")
-    assert manager.reservations.nodes_of("agv1") == set(route)
+    # The base: the vehicle's node and the next base_nodes (3); the drop node is the horizon.
+    assert [n.released for n in order.nodes] == [True, True, True, True, False]
+    assert manager.reservations.nodes_of("agv1") == set(route[:4])
 
-    peer.advance()  # at B1, load picked
-    bench.run_until(manager, lambda: manager.reservations.holder_of_node("A1") is None)
+    peer.advance()  # at B1, load picked: the base reaches the drop, by an update stitched on B3
+    bench.run_until(manager, lambda: manager.reservations.holder_of_node("A1") is None and len(peer.orders_raw) == 2)
     assert manager.reservations.nodes_of("agv1") == set(route[1:])
     assert "A1-B1" not in manager.reservations.lanes_of("agv1")
+    update = _checked_order(peer.orders_raw[1])
+    assert (update.order_id, update.order_update_id) == ("T0001-0", 1)
+    assert [(n.node_id, n.sequence_id, n.released) for n in update.nodes] == [("B3", 6, True), ("C3", 8, True)]
 
     peer.auto_drive = True
     bench.run_until(manager, lambda: _task(manager, "T0001").state is TaskState.DONE)
@@ -147,7 +152,7 @@ def test_vehicle_appears_task_dispatched_progress_and_done(bench: Bench) -> None
     assert manager.stats["orders_sent"] == 1 and manager.stats["tasks_done"] == 1
     for _ in range(5):  # nothing is sent again
         bench.run_until(manager, lambda: True)
-    assert len(peer.orders_raw) == 1
+    assert len(peer.orders_raw) == 2 and manager.stats["order_updates_sent"] == 1
 
 
 def test_malformed_messages_are_counted_and_ignored(bench: Bench) -> None:
@@ -200,31 +205,32 @@ def test_two_vehicles_never_share_nodes_or_lanes(bench: Bench) -> None:
     manager = bench.start_manager()
     bench.run_until(manager, lambda: _idle(manager, "agv1") and _idle(manager, "agv2"))
     manager.submit_task("A2", "C2")  # agv1 across the middle row
-    manager.submit_task("B1", "B3")  # agv2 must cross that row
-
-    held_by_agv1_at_dispatch: list[frozenset[str]] = []
+    manager.submit_task("B1", "B3")  # agv2 must cross that row, at B2
 
     def check() -> None:
         table = manager.reservations
         assert not table.nodes_of("agv1") & table.nodes_of("agv2")
         assert not table.lanes_of("agv1") & table.lanes_of("agv2")
-        if not held_by_agv1_at_dispatch and _task(manager, "T0002").state is TaskState.ASSIGNED:
-            held_by_agv1_at_dispatch.append(table.nodes_of("agv1"))
+        assert table.overlaps() == []
 
-    bench.run_until(manager, lambda: len(agv1.orders_raw) == 1, each_step=check)
-    for _ in range(3):  # the middle row is taken: task 2 waits
+    bench.run_until(manager, lambda: len(agv1.orders_raw) == 1 and len(agv2.orders_raw) == 1, each_step=check)
+    # agv2 gets its order at once, but only its own node released: B2 is agv1's.
+    first2 = _checked_order(agv2.orders_raw[0])
+    assert [(n.node_id, n.released) for n in first2.nodes] == [("B1", True), ("B2", False), ("B3", False)]
+    assert [e.released for e in first2.edges] == [False, False]
+    for _ in range(3):  # agv1 stands: agv2 waits at its decision point, nothing more released
         bench.run_until(manager, lambda: True, each_step=check)
-    assert _task(manager, "T0002").state is TaskState.PENDING
+    assert len(agv2.orders_raw) == 1 and manager.reservations.nodes_of("agv2") == {"B1"}
     agv1.auto_drive = agv2.auto_drive = True
     bench.run_until(
         manager,
         lambda: all(t.state is TaskState.DONE for t in manager.tasks()),
         each_step=check,
     )
-    route2 = [n.node_id for n in _checked_order(agv2.orders_raw[0]).nodes]
-    assert route2[0] == "B1" and route2[-1] == "B3"
-    assert not set(route2) & held_by_agv1_at_dispatch[0]
-    assert manager.stats["tasks_done"] == 2
+    update = _checked_order(agv2.orders_raw[1])  # released once agv1 had passed B2
+    assert (update.order_id, update.order_update_id, update.nodes[0].node_id) == ("T0002-0", 1, "B1")
+    assert all(n.released for n in update.nodes)
+    assert manager.stats["tasks_done"] == 2 and manager.stats["reservation_overlaps"] == 0
 
 
 def test_restarted_manager_finishes_assigned_task_without_resending(bench: Bench) -> None:
@@ -235,7 +241,7 @@ def test_restarted_manager_finishes_assigned_task_without_resending(bench: Bench
     bench.run_until(first, lambda: len(peer.orders_raw) == 1)
     route = [n.node_id for n in decode(Topic.ORDER, peer.orders_raw[0]).nodes]
     peer.advance()  # at B1
-    bench.run_until(first, lambda: first.reservations.holder_of_node("A1") is None)
+    bench.run_until(first, lambda: first.reservations.holder_of_node("A1") is None and len(peer.orders_raw) == 2)
     bench.stop_manager(first)  # as if killed: the task is ASSIGNED in the file
 
     second = bench.start_manager()
@@ -246,7 +252,7 @@ def test_restarted_manager_finishes_assigned_task_without_resending(bench: Bench
 
     peer.auto_drive = True
     bench.run_until(second, lambda: _task(second, "T0001").state is TaskState.DONE)
-    assert len(peer.orders_raw) == 1  # never sent twice
+    assert len(peer.first_orders()) == 1  # never sent twice
     assert second.stats["orders_sent"] == 0 and second.stats["tasks_done"] == 1
     assert second.reservations.nodes_of("agv1") == {"C3"}
 
@@ -364,7 +370,7 @@ def test_a_lost_vehicle_has_its_task_reassigned_and_done_by_another(bench: Bench
         agv1.errors = [Error("driveFault", "FATAL", "wheel drive 2 in FAULT", None, [])]
     else:
         agv1.drop_token()
-    bench.run_until(manager, lambda: len(agv2.orders_raw) == 1)
+    bench.run_until(manager, lambda: len(agv2.first_orders()) == 1)
     task = _task(manager, "T0001")
     assert (task.state, task.vehicle, task.order_id, task.attempts) == (TaskState.ASSIGNED, "agv2", "T0001-1", 1)
     expected = "FATAL error (driveFault)" if failure == "fatal_error" else "connection CONNECTIONBROKEN"
@@ -376,7 +382,7 @@ def test_a_lost_vehicle_has_its_task_reassigned_and_done_by_another(bench: Bench
     assert _task(manager, "T0001").vehicle == "agv2"
     manager.submit_task("A2", "A3")  # nearer agv1, which is still lost: agv2 does it
     bench.run_until(manager, lambda: _task(manager, "T0002").state is TaskState.DONE)
-    assert len(agv1.orders_raw) == 1 and len(agv2.orders_raw) == 2
+    assert len(agv1.first_orders()) == 1 and len(agv2.first_orders()) == 2
     assert manager.stats["requeued"] == 1 and manager.stats["tasks_done"] == 2
 
 
@@ -414,15 +420,41 @@ def test_a_broken_station_gets_no_new_work_until_repaired_even_across_a_restart(
     for _ in range(10):
         bench.run_until(first, lambda: True)
     assert [t.state for t in first.tasks()] == [TaskState.PENDING, TaskState.DONE, TaskState.PENDING]
-    assert len(peer.orders_raw) == 1
+    assert len(peer.first_orders()) == 1
     bench.stop_manager(first)
 
     second = bench.start_manager()  # the mark is stored with the tasks
     assert second.broken_nodes() == {"C3": "conveyor jammed"}
     for _ in range(10):
         bench.run_until(second, lambda: True)
-    assert len(peer.orders_raw) == 1
+    assert len(peer.first_orders()) == 1
     second.set_broken("C3", False)
     assert second.broken_nodes() == {}
     bench.run_until(second, lambda: all(t.state is TaskState.DONE for t in second.tasks()), timeout_s=5.0)
-    assert [decode(Topic.ORDER, raw).order_id for raw in peer.orders_raw] == ["T0002-0", "T0001-0", "T0003-0"]
+    assert [o.order_id for o in peer.first_orders()] == ["T0002-0", "T0001-0", "T0003-0"]
+
+
+def test_a_hazardous_load_keeps_other_vehicles_out_of_its_separation_while_carried(bench: Bench) -> None:
+    agv1 = bench.add_peer("agv1", "A1")
+    agv2 = bench.add_peer("agv2", "C1")
+    manager = bench.start_manager(FleetConfig(hazard_separation_hops=1))
+    bench.run_until(manager, lambda: _idle(manager, "agv1") and _idle(manager, "agv2"))
+    hazardous = manager.submit_task("A1", "A3", hazardous=True)  # up the west column, picked where it stands
+    assert manager.store.get(hazardous.task_id).hazardous  # type: ignore[union-attr]
+    bench.run_until(manager, lambda: manager.reservations.is_hazardous("agv1"))  # its pick is done: carrying
+    manager.submit_task("B1", "B3")  # agv2 up the middle column: every node there is one hop from column A
+    table = manager.reservations
+    seen_apart: list[bool] = []
+
+    def check() -> None:
+        if table.is_hazardous("agv1") and table.has_route("agv2"):
+            seen_apart.append(True)
+            assert not table.nodes_of("agv2") & table.separation_of("agv1"), (table.nodes_of("agv2"),
+                                                                              table.separation_of("agv1"))
+
+    bench.run_until(manager, lambda: len(agv2.orders_raw) == 1, each_step=check)
+    assert [n.released for n in _checked_order(agv2.orders_raw[0]).nodes][1:] == [False] * 3  # B1 is in the zone
+    agv1.auto_drive = agv2.auto_drive = True
+    bench.run_until(manager, lambda: all(t.state is TaskState.DONE for t in manager.tasks()), each_step=check)
+    assert seen_apart and not table.is_hazardous("agv1")  # the load is down: no separation any more
+    assert manager.stats["reservation_overlaps"] == 0

@@ -24,7 +24,7 @@ import pytest
 from test_fleet_fixtures import VehiclePeer
 
 from fleet_manager.daemon import list_tasks_remote, submit_task_remote
-from interfaces.vda5050 import ActionStatus, Topic, decode
+from interfaces.vda5050 import ActionStatus
 from interfaces.zenoh_transport import free_loopback_endpoint, open_session
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -187,11 +187,13 @@ def test_sigkill_with_50_pending_tasks_then_restart_completes_each_exactly_once(
         at_kill = _states(db_path)
         assert at_kill.get("DONE", 0) < N_TASKS and at_kill.get("ASSIGNED", 0) >= 2
         busy = fleet.busy()
-        # One vehicle holds still while the daemon is down: its order is still open at restart. The others
-        # finish theirs: the restarted daemon must take those as done without sending them again.
+        # One vehicle holds still while the daemon is down. The others drive on to the end of what was
+        # released to them (their decision point, or the drop when the base reached it): the restarted
+        # daemon must take those orders over, finished or not, release the rest and send none again.
         held = fleet.peers[busy[0]]
         held.auto_drive = False
-        fleet.run_until(lambda: fleet.busy() == [busy[0]], 10.0, None)
+        others = [fleet.peers[s] for s in busy[1:]]
+        fleet.run_until(lambda: all(p.index == p.released_to() for p in others), 10.0, None)
 
         second = Daemon(config, log_path, endpoint)
         ready_s = _ready(second, fleet)
@@ -205,7 +207,7 @@ def test_sigkill_with_50_pending_tasks_then_restart_completes_each_exactly_once(
             (i, a, b) for i, (a, b) in zip(ids, tasks, strict=True)]
         assert {t["state"] for t in listed} == {"DONE"}
 
-        received = {s: [decode(Topic.ORDER, raw).order_id for raw in p.orders_raw] for s, p in fleet.peers.items()}
+        received = {s: [o.order_id for o in p.first_orders()] for s, p in fleet.peers.items()}
         all_orders = [o for orders in received.values() for o in orders]
         orders_of = {i: [o for o in all_orders if o.rsplit("-", 1)[0] == i] for i in ids}
         finished_of = {i: [o for _, o in fleet.finished if o.rsplit("-", 1)[0] == i] for i in ids}

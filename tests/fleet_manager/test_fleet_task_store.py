@@ -101,7 +101,7 @@ def test_wal_mode_and_schema_version(db_path: Path) -> None:
         try:
             assert other.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
             assert other.execute("SELECT task_id, state FROM tasks").fetchall() == [("T0001", "PENDING")]
-            assert other.execute("SELECT version FROM schema_version").fetchall() == [(1,)]
+            assert other.execute("SELECT version FROM schema_version").fetchall() == [(2,)]
         finally:
             other.close()
     finally:
@@ -132,3 +132,37 @@ def test_broken_nodes_are_stored_and_cleared(db_path: Path) -> None:
         assert reopened.broken() == {"A1": ("machine down", 30)}
     finally:
         reopened.close()
+
+
+def test_a_version_1_file_is_migrated_in_place_and_its_tasks_read_as_not_hazardous(db_path: Path) -> None:
+    # The schema of the fleet manager before hazardous loads (version 1), with one task in it.
+    db_path.parent.mkdir(parents=True, exist_ok=True)
+    db = sqlite3.connect(db_path)
+    db.executescript("""
+        CREATE TABLE schema_version (version INTEGER NOT NULL);
+        INSERT INTO schema_version (version) VALUES (1);
+        CREATE TABLE counters (name TEXT PRIMARY KEY, value INTEGER NOT NULL);
+        INSERT INTO counters (name, value) VALUES ('task', 1);
+        CREATE TABLE tasks (task_id TEXT PRIMARY KEY, seq INTEGER NOT NULL UNIQUE, from_node TEXT NOT NULL,
+            to_node TEXT NOT NULL, state TEXT NOT NULL, created_us INTEGER NOT NULL, vehicle TEXT, order_id TEXT,
+            assigned_us INTEGER, done_us INTEGER, attempts INTEGER NOT NULL DEFAULT 0, last_error TEXT);
+        INSERT INTO tasks (task_id, seq, from_node, to_node, state, created_us, vehicle, order_id, assigned_us)
+            VALUES ('T0001', 1, 'A1', 'B2', 'ASSIGNED', 5, 'agv1', 'T0001-0', 7);
+    """)
+    db.close()
+    store = TaskStore(db_path)
+    try:
+        (old,) = store.all()
+        assert (old.task_id, old.state, old.vehicle, old.hazardous) == ("T0001", TaskState.ASSIGNED, "agv1", False)
+        new = store.add("C1", "C3", 9, hazardous=True)
+        assert (new.task_id, new.hazardous) == ("T0002", True)
+    finally:
+        store.close()
+    store = TaskStore(db_path)  # opened again: already version 2, nothing to migrate
+    try:
+        assert [(t.task_id, t.hazardous) for t in store.all()] == [("T0001", False), ("T0002", True)]
+    finally:
+        store.close()
+    db = sqlite3.connect(db_path)
+    assert db.execute("SELECT version FROM schema_version").fetchall() == [(2,)]
+    db.close()

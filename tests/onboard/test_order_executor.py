@@ -486,3 +486,21 @@ def test_without_a_load_device_pick_and_drop_keep_their_duration() -> None:
     ex.step(T0 + 500_000)
     assert [ex.action_states[a].result_description for a in ("pick-A", "drop-A")] == ["pick done at A",
                                                                                        "drop done at A"]
+
+
+def test_orders_and_updates_are_counted_apart_and_a_validation_warning_outlives_updates() -> None:
+    ex = OrderExecutor(MAP)
+    accept(ex, order("o1", 0, "ABCDE", released=3))
+    ex.reject_malformed(["nodes: not a list"])  # a malformed message on the order topic (§6.6.4.1)
+    accept(ex, order("o1", 1, "CDE", first_seq=4))
+    assert (ex.orders_started, ex.updates_accepted) == (1, 1)
+    # Held until a new order is accepted, not dropped by an update of the running one.
+    assert [e.error_type for e in ex.order_errors] == ["validationError"]
+    assert ex.receive_order(order("o1", 1, "CDE", first_seq=4), *at("A"), T0)  # a resend: counted nowhere
+    assert (ex.orders_started, ex.updates_accepted) == (1, 1)
+    # A refused update is reported in its place (orderUpdateError, referencing the update).
+    assert not ex.receive_order(order("o1", 2, "DE", first_seq=6), *at("A"), T0)
+    assert [e.error_type for e in ex.order_errors] == ["orderUpdateError"]
+    ex.cancel("c1", T0)
+    accept(ex, order("o2", 0, "AB"))
+    assert (ex.orders_started, ex.updates_accepted, ex.order_errors) == (2, 1, [])
