@@ -3,12 +3,15 @@ energy per task, mean and std over the instances of each (q, lambda)) for every 
 
 from __future__ import annotations
 
+import math
 import statistics
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
+
+from scipy import stats
 
 from fleet_manager.dispatch.des import Simulator, instance
 from fleet_manager.dispatch.id3qn import DEFAULT_WEIGHTS, Id3qnStrategy
@@ -154,3 +157,70 @@ def format_tables(rows: list[dict[str, object]]) -> str:
             out.append(f"| ({row['q']}, {row['lambda_s']:.0f}) | " + " | ".join(cells) + " |")
         out.append("")
     return "\n".join(out).rstrip()
+
+
+
+TIE_RELATIVE = 0.02  # decision 51: within 2 % of the best overall mean tardiness counts as tied
+TIE_CONFIDENCE = 0.95
+
+
+@dataclass(frozen=True, slots=True)
+class Verdict:
+    """ID3QN against the best other strategy by mean tardiness over every instance of the table (decision 51)."""
+
+    overall_s: dict[str, float]  # strategy -> mean tardiness over all instances
+    best_other: str
+    instances: int
+    diff_mean_s: float  # ID3QN - best other, paired per instance
+    diff_ci_s: tuple[float, float]  # paired t interval at TIE_CONFIDENCE
+    scenarios_at_or_below_miwt: int
+    scenarios: int
+
+    @property
+    def best(self) -> bool:
+        return self.diff_mean_s <= 0.0
+
+    @property
+    def tied(self) -> bool:
+        """Not better, but within TIE_RELATIVE of the best, or the paired interval holds 0 (not shown worse)."""
+        return not self.best and (self.diff_mean_s <= TIE_RELATIVE * self.overall_s[self.best_other]
+                                  or self.diff_ci_s[0] <= 0.0)
+
+    @property
+    def outcome(self) -> str:
+        return "best" if self.best else "tied" if self.tied else "worse"
+
+
+def verdict(results: list[InstanceResult]) -> Verdict | None:
+    """None when ID3QN is not in the results."""
+    by: dict[str, dict[tuple[int, float, int], float]] = {}
+    for r in results:
+        by.setdefault(r.strategy, {})[(r.q, r.lambda_s, r.index)] = r.mean_tardiness_s
+    if "id3qn" not in by:
+        return None
+    keys = sorted(by["id3qn"])
+    overall = {name: statistics.fmean(v[k] for k in keys) for name, v in by.items()}
+    best_other = min((n for n in overall if n != "id3qn"), key=overall.__getitem__)
+    diffs = [by["id3qn"][k] - by[best_other][k] for k in keys]
+    mean = statistics.fmean(diffs)
+    if len(diffs) > 1:
+        half = float(stats.t.ppf(0.5 + TIE_CONFIDENCE / 2, len(diffs) - 1)) * statistics.stdev(diffs) \
+            / math.sqrt(len(diffs))
+    else:
+        half = math.inf
+    scen = sorted({(k[0], k[1]) for k in keys})
+    below = 0
+    if "miwt" in by:
+        for q, lam in scen:
+            ks = [k for k in keys if (k[0], k[1]) == (q, lam)]
+            below += statistics.fmean(by["id3qn"][k] for k in ks) <= statistics.fmean(by["miwt"][k] for k in ks)
+    return Verdict(overall, best_other, len(keys), mean, (mean - half, mean + half), below, len(scen))
+
+
+def format_verdict(v: Verdict) -> str:
+    overall = ", ".join(f"{LABELS.get(n, n)} {s:.2f}" for n, s in sorted(v.overall_s.items(), key=lambda x: x[1]))
+    return (f"Mean tardiness over all {v.instances} instances (s): {overall}. ID3QN minus the best other "
+            f"({LABELS.get(v.best_other, v.best_other)}), paired: {v.diff_mean_s:+.2f} s, "
+            f"{TIE_CONFIDENCE:.0%} interval [{v.diff_ci_s[0]:+.2f}, {v.diff_ci_s[1]:+.2f}] s; ID3QN at or below MIWT "
+            f"in {v.scenarios_at_or_below_miwt} of {v.scenarios} scenarios. Verdict (decision 51: tied = within "
+            f"{TIE_RELATIVE:.0%} of the best or the interval holds 0): **{v.outcome}**.")

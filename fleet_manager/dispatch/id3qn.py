@@ -1,35 +1,40 @@
 """ID3QN, seed 000's learned dispatcher: a dueling double DQN with the SimHash count bonus that picks the vehicle
 and the battery swap of a task together (the action a = {j, Y} of section 3.4.2), trained on the DES of `des`.
 
-Decision (a policy step). At every decision point the strategy walks the pending tasks oldest first (at most q
-of them) and asks the network, for each, for one action (j, Y): vehicle j, swap first or not. If j is idle the
-assignment is committed (the simulator then asks again); if j is busy the task *claims* j and waits (it is
-decided again at the next decision point), and the next task is asked with j left out. So, like batch
-assignment and unlike MIWT, a task is never queued behind a busy vehicle's work; it may wait for it.
+Decision (decision 51). At a decision point the pending tasks (oldest first, at most q) are each encoded with
+their q x 2 actions (j, Y); the network scores every (task, vehicle, swap) triple, each (task, vehicle) pair
+takes its better valid swap choice, and the tasks are matched to vehicles by linear_sum_assignment over those
+learned Q-values (the largest sum): batch assignment's global view with a learned cost matrix. Pairs with an
+idle vehicle are committed; a task matched to a busy vehicle *claims* it and waits (matched again at the next
+decision point). Every matched pair is one policy step (state of its task, action (j, Y)).
 
 State (what `encode` builds from the FloorView, all scaled to O(1)):
   global g (GLOBAL_DIM = 6): slack of the task to its due date / 300 s, its loaded distance / 50 m, payload /
   1000 kg, pending tasks / 10, the swap station's booked time from now / 120 s, q / MAX_AGVS;
-  per action f (ACTION_DIM = 10, MAX_AGVS x 2 slots, slot 2 j + Y): present, idle, time-to-free / 100 s, SoC
+  per action f (ACTION_DIM = 13, MAX_AGVS x 2 slots, slot 2 j + Y): present, idle, time-to-free / 100 s, SoC
   when free, Y, and from the exact plan preview of (j, Y): tardiness / 100 s, time to the pick point / 100 s,
-  unloaded distance / 50 m, SoC after the task, time to completion / 300 s.
-Mask: a slot is valid when vehicle j exists (j < q), is not claimed by an older task at this decision point,
-and, for Y = 0, the plan keeps the SoC threshold (constraint 6); a swap is always valid. Masked actions are
-never picked, neither greedily nor when exploring.
+  unloaded distance / 50 m, SoC after the task, time to completion / 300 s; then batch assignment's cost of
+  (task, j) (time to the pick point without a swap) / 100 s, its excess over the task's cheapest vehicle, and
+  whether batch assignment's matching at this decision point pairs the task with j.
+Mask: a slot is valid when vehicle j exists (j < q) and, for Y = 0, the plan keeps the SoC threshold
+(constraint 6); a swap is always valid. Masked actions are never matched, neither greedily nor exploring.
 
-Network (dueling, one model for q = 3, 4, 5): the advantage A(s, a) = MLP([g, f_a]) is one scorer shared by
-all slots (so vehicles are interchangeable and absent ones cost nothing), the value V(s) = MLP([g, mean of the
-valid f_a]); Q = V + A - mean over valid a of A.
+Network (dueling, one model for q = 3, 4, 5): the advantage of a slot is residual to batch assignment's cost,
+A(s, a) = -base_scale x cost(a) + MLP([g, f_a]) + linear([g, f_a]), the learned terms zero at the start (so the
+untrained matching is batch assignment's and training learns the correction); one scorer shared by all slots
+(vehicles interchangeable, absent ones cost nothing); V(s) = MLP([g, mean of the valid f_a]); Q = V + A - mean
+over valid a of A. All tasks of a decision point are matched, so the V terms add a constant to every matching.
 
 Reward: the paper's per dispatch (+20 on time without swap, +10 with, 0 late without, -10 late with; the -20
-case of a threshold breach is masked away), divided by 20, plus a shaping term -min(tardiness, 600 s) / 60 s
-(the paper's reward is blind to how late; our tardiness is mostly tens of seconds). It is paid as it becomes
+case of a threshold breach is masked away), divided by 20, minus tardiness / 60 s and the wait until the pick
+/ 300 s (`shaped_reward`; a swap the threshold forces is paid as the plan without it). It is paid as it becomes
 known: a claim of a busy vehicle is paid the reward of the previewed plan on it, a later step on the same task
 the difference, so the rewards of one task sum to the reward of the plan carried out. During training the
 SimHash bonus beta / sqrt(n(phi(s))) is added, phi = sign(P s) with a fixed Gaussian P of HASH_BITS rows.
 
 Learning: double DQN targets r + gamma Q_target(s', argmax_a' Q(s', a')), Huber loss, Adam, uniform replay,
-epsilon-greedy over the valid actions (linear decay), target network copied every `target_update` updates.
+epsilon-greedy per task (its row of the matching random with probability epsilon), target network copied
+every `target_update` updates.
 """
 
 from __future__ import annotations
@@ -44,20 +49,23 @@ from typing import Any
 import numpy as np
 import torch
 from matplotlib.figure import Figure
+from scipy.optimize import linear_sum_assignment
 from torch import nn
 
 from fleet_manager.dispatch.des import Simulator, instance
 from fleet_manager.dispatch.model import Assignment, FloorView, Plan, Task
 from fleet_manager.dispatch.shop_floor import PAPER_SHOP_FLOOR, SCENARIOS, ShopFloor
+from fleet_manager.dispatch.strategies import BatchAssignment
 
 MAX_AGVS = 5
 N_ACTIONS = 2 * MAX_AGVS
 GLOBAL_DIM = 6
-ACTION_DIM = 10
+ACTION_DIM = 13
 HASH_BITS = 20
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: pair scores matched by linear_sum_assignment, batch cost and match among the features
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[2] / "models" / "id3qn_dispatch.pt"
 TRAIN_SEED_BASE = 6100  # training and validation streams, disjoint from the evaluation's (des.SEED_BASE)
+_UNMATCHABLE = 1e9  # cost of a (task, vehicle) pair with no valid swap choice: linear_sum_assignment needs finite
 
 
 class WeightsError(ValueError):
@@ -79,11 +87,24 @@ def slot_action(slot: int) -> tuple[int, bool]:
     return slot // 2, bool(slot % 2)
 
 
-def encode(view: FloorView, task: Task, claimed: frozenset[int] = frozenset()) -> tuple[State, dict[int, Plan]]:
-    """The state of one policy step (module docstring) and the previewed plan of every valid slot."""
+def batch_matching(view: FloorView, tasks: Sequence[Task]) -> dict[int, int]:
+    """Batch assignment's matching of `tasks` to all vehicles (task id -> vehicle id): one of the pair features,
+    so the network sees the heuristic's global choice and can learn where to depart from it."""
+    if not tasks:
+        return {}
+    rows, cols = linear_sum_assignment(BatchAssignment.cost_matrix_s(view, tuple(tasks), view.agvs))
+    return {tasks[r].task_id: view.agvs[c].agv_id for r, c in zip(rows, cols, strict=True)}
+
+
+def encode(view: FloorView, task: Task, claimed: frozenset[int] = frozenset(),
+           batch_match: dict[int, int] | None = None) -> tuple[State, dict[int, Plan]]:
+    """The state of one task at a decision point (module docstring) and the previewed plan of every valid slot.
+    `batch_match`: batch assignment's matching at this decision point (computed here when not given)."""
     shop, now = view.shop, view.now_s
     if len(view.agvs) > MAX_AGVS:
         raise ValueError(f"ID3QN is built for at most {MAX_AGVS} vehicles, the floor has {len(view.agvs)}")
+    if batch_match is None:
+        batch_match = batch_matching(view, view.pending[: len(view.agvs)])
     cap = shop.battery_capacity_as
     backlog_s = max((end for _, end in view.swap_bookings), default=now) - now
     g = np.array([(task.due_s - now) / 300.0, shop.distances_m[task.pick][task.drop] / 50.0,
@@ -92,18 +113,38 @@ def encode(view: FloorView, task: Task, claimed: frozenset[int] = frozenset()) -
     f = np.zeros((N_ACTIONS, ACTION_DIM), dtype=np.float32)
     mask = np.zeros(N_ACTIONS, dtype=bool)
     plans: dict[int, Plan] = {}
-    for agv in view.agvs:
+    previews = {(agv.agv_id, swap): view.preview(agv, task, swap) for agv in view.agvs for swap in (False, True)}
+    batch_costs = [previews[(agv.agv_id, False)].pick_arrival_s - now for agv in view.agvs]
+    best_cost = min(batch_costs)
+    for agv, batch_cost in zip(view.agvs, batch_costs, strict=True):
         free_s = max(0.0, agv.busy_until_s - now)
+        matched = float(batch_match.get(task.task_id) == agv.agv_id)
         for swap in (False, True):
             slot = action_slot(agv.agv_id, swap)
-            p = view.preview(agv, task, swap)
+            p = previews[(agv.agv_id, swap)]
             f[slot] = (1.0, float(free_s == 0.0), free_s / 100.0, agv.soc, float(swap),
                        min(p.tardiness_s, 1000.0) / 100.0, (p.pick_arrival_s - now) / 100.0, p.unloaded_m / 50.0,
-                       p.charge_after_as / cap, (p.completion_s - now) / 300.0)
+                       p.charge_after_as / cap, (p.completion_s - now) / 300.0,
+                       batch_cost / 100.0, (batch_cost - best_cost) / 100.0, matched)
             if agv.agv_id not in claimed and p.feasible:
                 mask[slot] = True
                 plans[slot] = p
     return State(g, f, mask), plans
+
+
+def match_q(q: np.ndarray, n_agvs: int) -> list[tuple[int, int]]:
+    """The matching of the rows (tasks) of Q (T, N_ACTIONS; -inf masked) to vehicles that maximises the sum of
+    the chosen Q-values, each pair taking its better valid swap choice: (row, slot) pairs, rows ascending. The
+    assignment is linear_sum_assignment over the learned values, a learned cost matrix."""
+    if q.shape[0] == 0:
+        return []
+    pair = q[:, : 2 * n_agvs].reshape(q.shape[0], n_agvs, 2)
+    swap = np.argmax(pair, axis=2)
+    best = np.take_along_axis(pair, swap[:, :, None], axis=2)[:, :, 0]
+    cost = np.where(np.isfinite(best), -best, _UNMATCHABLE)
+    rows, cols = linear_sum_assignment(cost)
+    return [(int(r), action_slot(int(c), bool(swap[r, c]))) for r, c in zip(rows, cols, strict=True)
+            if np.isfinite(best[r, c])]
 
 
 def paper_reward(plan: Plan) -> float:
@@ -116,23 +157,58 @@ def paper_reward(plan: Plan) -> float:
     return 20.0 if on_time else 0.0
 
 
-def shaped_reward(plan: Plan) -> float:
-    return paper_reward(plan) / 20.0 - min(plan.tardiness_s, 600.0) / 60.0
+def shaped_reward(plan: Plan, task: Task, wait_scale_s: float = 0.0, direct_pick_s: float | None = None) -> float:
+    """The paper's reward / 20, minus tardiness / 60 s, minus (wait_scale_s > 0) the task's waiting time until its
+    pick / wait_scale_s: tardiness is a hinge of that wait, so the wait is its dense surrogate (and MIWT's
+    objective), and the part of the wait spent driving empty is the paper's second objective, the energy.
+    A swap the threshold forces (`direct_pick_s`: when the vehicle would have stood at the pick point without
+    it) is paid as the plan without it: every vehicle pays that swap sooner or later, and charging it to the
+    dispatch taught the network to leave low vehicles idle rather than send them (as counting it did to batch's
+    cost, strategies.py). A swap chosen while not forced is paid in full, the paper's -10."""
+    if direct_pick_s is None or not plan.feasible:
+        tardiness_s, pick_s, paper = plan.tardiness_s, plan.pick_arrival_s, paper_reward(plan)
+    else:
+        pick_s = direct_pick_s
+        tardiness_s = max(0.0, plan.completion_s - (plan.pick_arrival_s - direct_pick_s) - task.due_s)
+        paper = 20.0 if tardiness_s <= 0.0 else 0.0
+    r = paper / 20.0 - min(tardiness_s, 600.0) / 60.0
+    if wait_scale_s > 0.0:
+        r -= min(pick_s - task.arrival_s, 1200.0) / wait_scale_s
+    return r
+
+
+BATCH_COST_FEATURE = 10  # action feature: batch assignment's cost of the pair (time to the pick point, no swap)
 
 
 class DuelingQNet(nn.Module):
-    def __init__(self, hidden: int = 64) -> None:
+    """Dueling Q over the action slots of one task. The advantage is residual to batch assignment's cost:
+    A(s, a) = -base_scale x cost(a) + MLP(g, f_a) + linear(g, f_a), with the two learned terms zero at
+    initialisation, so the untrained matching is batch assignment's and training learns the correction
+    (swap timing, tardiness risk, waiting for a vehicle soon free). base_scale is fixed, not learned: 100 s of
+    pick time is worth 1/3 of a reward unit, the waiting-time term of shaped_reward at wait_scale_s 300 s."""
+
+    base_scale: torch.Tensor
+
+    def __init__(self, hidden: int = 64, base_scale: float = 1.0 / 3.0) -> None:
         super().__init__()
         self.hidden = hidden
         self.advantage = nn.Sequential(nn.Linear(GLOBAL_DIM + ACTION_DIM, hidden), nn.ReLU(),
                                        nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, 1))
+        # wide-and-deep: a linear path beside the MLP
+        self.advantage_linear = nn.Linear(GLOBAL_DIM + ACTION_DIM, 1)
+        for layer in (self.advantage[-1], self.advantage_linear):
+            assert isinstance(layer, nn.Linear)
+            nn.init.zeros_(layer.weight)
+            nn.init.zeros_(layer.bias)
         self.value = nn.Sequential(nn.Linear(GLOBAL_DIM + ACTION_DIM, hidden), nn.ReLU(), nn.Linear(hidden, 1))
+        self.register_buffer("base_scale", torch.tensor(float(base_scale)))
 
     def forward(self, g: torch.Tensor, f: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """g (B, G), f (B, N, F), mask (B, N) bool -> Q (B, N); masked entries are -inf."""
         n = f.shape[1]
         gx = g.unsqueeze(1).expand(-1, n, -1)
-        adv = self.advantage(torch.cat([gx, f], dim=2)).squeeze(2)
+        x = torch.cat([gx, f], dim=2)
+        adv = (self.advantage(x) + self.advantage_linear(x)).squeeze(2) - self.base_scale * f[:, :, BATCH_COST_FEATURE]
         m = mask.to(f.dtype)
         count = m.sum(dim=1, keepdim=True).clamp(min=1.0)
         pooled = (f * m.unsqueeze(2)).sum(dim=1) / count
@@ -160,11 +236,13 @@ class Hyper:
     simhash_beta: float = 0.01
     hash_bits: int = HASH_BITS
     hidden: int = 64  # ours
-    eps_start: float = 1.0  # ours: linear decay over eps_decay_frac of the episodes
+    eps_start: float = 0.2  # ours: linear decay over eps_decay_frac of the episodes (from batch's policy, not random)
     eps_end: float = 0.05
     eps_decay_frac: float = 0.3
     warmup_steps: int = 500  # ours: random steps before the first update
     update_every: int = 1
+    wait_scale_s: float = 300.0  # ours: the waiting-time term of shaped_reward (0: off)
+    base_scale: float = 1.0 / 3.0  # ours: weight of batch's cost in the advantage (DuelingQNet), per 100 s
 
 
 class SimHash:
@@ -235,32 +313,39 @@ class Id3qnStrategy:
         torch.set_num_threads(1)
         self.net = net if net is not None else load_weights(Path(weights) if weights else DEFAULT_WEIGHTS)
         self.net.eval()
+        self.now_s = 0.0  # of the decision point being answered
+
+    def q_values(self, states: Sequence[State]) -> np.ndarray:
+        """Q (T, N_ACTIONS) of the tasks' states, -inf where masked."""
+        with torch.inference_mode():
+            q: np.ndarray = self.net(*_batch(states)).numpy()
+        return q
 
     def choose(self, state: State) -> int:
-        with torch.inference_mode():
-            q = self.net(*_batch([state]))[0]
-        return int(torch.argmax(q).item())
+        """The best valid slot of one task alone (no matching)."""
+        return int(np.argmax(self.q_values([state])[0]))
 
     def on_step(self, task: Task, slot: int, state: State, plan: Plan) -> None:
-        """Training hook: every policy step (the greedy strategy ignores it)."""
+        """Training hook: every matched pair (the greedy strategy ignores it)."""
 
     def assign(self, view: FloorView) -> list[Assignment]:
         if not view.idle():
             return []  # nothing can be committed now; the tasks are asked again when a vehicle falls idle
-        claimed: set[int] = set()
-        for task in view.pending[: len(view.agvs)]:
-            state, plans = encode(view, task, frozenset(claimed))
-            if not state.mask.any():
-                break
-            slot = self.choose(state)
+        self.now_s = view.now_s
+        tasks = view.pending[: len(view.agvs)]
+        match = batch_matching(view, tasks)
+        encoded = [encode(view, task, batch_match=match) for task in tasks]
+        states = [e[0] for e in encoded]
+        out = []
+        for row, slot in match_q(self.q_values(states), len(view.agvs)):
+            state, plans = encoded[row]
             if not state.mask[slot]:
-                raise RuntimeError(f"ID3QN picked masked action {slot}")  # cannot happen: masked Q is -inf
+                raise RuntimeError(f"ID3QN matched masked action {slot}")  # cannot happen: masked Q is -inf
             agv_id, swap = slot_action(slot)
-            self.on_step(task, slot, state, plans[slot])
+            self.on_step(tasks[row], slot, state, plans[slot])
             if view.agvs[agv_id].busy_until_s <= view.now_s:
-                return [Assignment(task.task_id, agv_id, swap)]
-            claimed.add(agv_id)
-        return []
+                out.append(Assignment(tasks[row].task_id, agv_id, swap))
+        return out
 
 
 def load_weights(path: Path) -> DuelingQNet:
@@ -292,9 +377,9 @@ class _Learner(Id3qnStrategy):
 
     def __init__(self, hyper: Hyper, seed: int) -> None:
         torch.manual_seed(seed)
-        super().__init__(net=DuelingQNet(hyper.hidden))
+        super().__init__(net=DuelingQNet(hyper.hidden, hyper.base_scale))
         self.net.train()
-        self.target = DuelingQNet(hyper.hidden)
+        self.target = DuelingQNet(hyper.hidden, hyper.base_scale)
         self.target.load_state_dict(self.net.state_dict())
         self.opt = torch.optim.Adam(self.net.parameters(), lr=hyper.lr)
         self.hyper = hyper
@@ -308,16 +393,20 @@ class _Learner(Id3qnStrategy):
         self._last: tuple[State, int, float] | None = None
         self.losses: list[float] = []
 
-    def choose(self, state: State) -> int:
-        valid = np.flatnonzero(state.mask)
-        if self.rng.random() < self.epsilon:
-            return int(self.rng.choice(valid))
+    def q_values(self, states: Sequence[State]) -> np.ndarray:
+        """Epsilon-greedy per task: with probability epsilon a task's row is random valid values, so the
+        matching explores other vehicles and swap choices for it while the rest stay greedy."""
         with torch.no_grad():
-            q = self.net(*_batch([state]))[0]
-        return int(torch.argmax(q).item())
+            q: np.ndarray = self.net(*_batch(states)).numpy()
+        for i, state in enumerate(states):
+            if self.rng.random() < self.epsilon:
+                q[i] = np.where(state.mask, self.rng.random(N_ACTIONS) * 10.0 + 1e3, -np.inf)
+        return q
 
     def on_step(self, task: Task, slot: int, state: State, plan: Plan) -> None:
-        r = shaped_reward(plan)
+        forced = plan.swap and not state.mask[slot - 1]  # the no-swap slot of the same vehicle is masked
+        direct_pick_s = self.now_s + float(state.action_features[slot, BATCH_COST_FEATURE]) * 100.0
+        r = shaped_reward(plan, task, self.hyper.wait_scale_s, direct_pick_s if forced else None)
         paid = self.paid.get(task.task_id, 0.0)
         self.paid[task.task_id] = r
         reward = r - paid
@@ -496,8 +585,11 @@ def write_card(path: Path, result: TrainResult, command: str, seed: int, episode
     text = "\n".join([
         "# ID3QN dispatcher (`id3qn_dispatch.pt`)", "",
         "Dueling double DQN with the SimHash count bonus that picks vehicle and battery swap of a task together",
-        "(seed 000, section 3.4; design in `fleet_manager/dispatch/id3qn.py`, decision 43). One model for the",
-        "nine scenarios (q = 3, 4, 5 vehicles; lambda = 80, 100, 120 s).", "",
+        "(seed 000, section 3.4; design in `fleet_manager/dispatch/id3qn.py`, decisions 43 and 51). It scores",
+        "every (task, vehicle, swap) triple at a decision point; the pending tasks are matched to the vehicles by",
+        "linear_sum_assignment over the learned Q-values, whose advantage is residual to batch assignment's cost",
+        "(the untrained network matches as batch assignment does). One model for the nine scenarios (q = 3, 4, 5",
+        "vehicles; lambda = 80, 100, 120 s).", "",
         "## Training", "",
         f"- Command: `.venv/bin/{command}`",
         f"- Environment: `fleet_manager/dispatch` DES (decision 38), weights format {FORMAT_VERSION}, "
