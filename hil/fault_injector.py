@@ -10,6 +10,7 @@ Every start and end is written to the run log with what was done.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -287,6 +288,40 @@ def _pedestrian(bench: SilBench, spec: FaultSpec, now_us: int) -> str:
     return f"{walker.name} steps into the path {distance:g} m ahead"
 
 
+class _DelayedGroup:
+    """An onboard rate group's task followed by `delay_s` of busy work: a slow node. The work is
+    counted in the thread's CPU time, so each run takes at least `delay_s` longer on the wall clock
+    (more on a loaded machine, where the process waits for a CPU too). The onboard code is not changed;
+    its own timer measures the longer execution."""
+
+    def __init__(self, inner: Callable[[int], None], delay_s: float) -> None:
+        self.inner = inner
+        self.delay_s = delay_s
+
+    def __call__(self, now_us: int) -> None:
+        self.inner(now_us)
+        end_ns = time.thread_time_ns() + round(self.delay_s * 1e9)
+        while time.thread_time_ns() < end_ns:  # spins: a sleep would give the CPU away, not use it
+            pass
+
+
+def _group_delay(bench: SilBench, spec: FaultSpec, now_us: int) -> str:
+    group = str(spec.params["group"])
+    # The one fault inside the onboard computer's process: its task table, wrapped (decision in docs/decisions.md).
+    tasks = _rig(bench, spec).computer._tasks
+    tasks[group] = _DelayedGroup(tasks[group], _num(spec, "delay_ms") / 1000.0)
+    return f"{group} does {_num(spec, 'delay_ms'):g} ms more work per run"
+
+
+def _group_delay_end(bench: SilBench, spec: FaultSpec, now_us: int) -> str:
+    group = str(spec.params["group"])
+    tasks = _rig(bench, spec).computer._tasks
+    task = tasks[group]
+    if isinstance(task, _DelayedGroup):
+        tasks[group] = task.inner
+    return f"{group} back to its own execution time"
+
+
 def _nothing_to_end(bench: SilBench, spec: FaultSpec, now_us: int) -> str:
     return "ended"
 
@@ -296,12 +331,12 @@ _STARTS: dict[str, StartFn] = {
     "can_loss_burst": _can_burst, "can_error_frames": _can_error_frames, "imu_bias_step": _imu_bias,
     "encoder_dropout": _encoder_dropout, "slippery_patch": _slippery, "scanner_blinded": _scanner_blind,
     "scanner_stuck": _scanner_stuck, "marker_misread": _marker_misread, "battery_sag": _battery_sag,
-    "estop": _estop, "pedestrian_step_in": _pedestrian,
+    "estop": _estop, "pedestrian_step_in": _pedestrian, "onboard_group_delay": _group_delay,
 }
 _ENDS: dict[str, EndFn] = {
     "drive_fault": _nothing_to_end, "node_silence": _node_silence_end, "can_frame_loss": _can_loss_end,
     "can_loss_burst": _can_burst_end, "can_error_frames": _nothing_to_end, "imu_bias_step": _imu_bias_end,
     "encoder_dropout": _encoder_dropout_end, "slippery_patch": _slippery_end, "scanner_blinded": _scanner_end,
     "scanner_stuck": _scanner_end, "marker_misread": _nothing_to_end, "battery_sag": _battery_sag_end,
-    "estop": _estop_end, "pedestrian_step_in": _nothing_to_end,
+    "estop": _estop_end, "pedestrian_step_in": _nothing_to_end, "onboard_group_delay": _group_delay_end,
 }

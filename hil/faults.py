@@ -20,11 +20,13 @@ from typing import Any
 
 from interfaces.config_loading import Fields
 from interfaces.layout import MAX_FRICTION_COEFFICIENT
+from interfaces.rates import RATE_GROUPS
 from interfaces.vehicle import WHEEL_NAMES
 
 DRIVES = WHEEL_NAMES
 SILENCEABLE_NODES = (*WHEEL_NAMES, "imu", "bms", "estop", "scanner", "marker_reader")
 DRIVE_FAULT_KINDS = ("overcurrent", "overtemperature", "internal")
+ONBOARD_GROUPS = tuple(g.name for g in RATE_GROUPS if g.owner == "onboard")
 
 ParamValue = float | int | str | bool | tuple[float, float] | None
 ParamParser = Callable[[Fields], dict[str, ParamValue]]
@@ -120,6 +122,11 @@ def _pedestrian_step_in(f: Fields) -> dict[str, ParamValue]:
     return {"distance_ahead_m": f.number("distance_ahead_m", 1.5, min_value=0.3, max_value=10.0)}
 
 
+def _onboard_group_delay(f: Fields) -> dict[str, ParamValue]:
+    return {"group": f.string("group", "navigation", choices=ONBOARD_GROUPS),
+            "delay_ms": f.number("delay_ms", 20.0, min_value=0.0, exclusive_min=True, max_value=1000.0)}
+
+
 CATALOGUE: dict[str, FaultType] = {t.name: t for t in (
     FaultType("drive_fault", "a wheel drive trips (EMCY, CiA 402 FAULT)", True, "none", _drive_fault),
     FaultType("node_silence", "a node stops transmitting (heartbeat or frames lost)", True, "optional",
@@ -138,6 +145,8 @@ CATALOGUE: dict[str, FaultType] = {t.name: t for t in (
     FaultType("battery_sag", "the pack voltage drops (a weak cell)", True, "optional", _battery_sag),
     FaultType("estop", "the e-stop is pressed (and released after duration_s)", True, "optional", _estop),
     FaultType("pedestrian_step_in", "a pedestrian steps into the AGV's path", True, "none", _pedestrian_step_in),
+    FaultType("onboard_group_delay", "an onboard rate group does delay_ms more CPU work per run (a slow node)", True,
+              "optional", _onboard_group_delay),
 )}
 
 _COMMON_KEYS = {"at_s", "agv", "fault", "duration_s"}

@@ -122,6 +122,14 @@ def _crossing(run: Run) -> bool:
             and not any(e.source == "plant" and "pedestrian" in e.detail for e in run.events))
 
 
+def _slow_navigation(run: Run) -> bool:
+    """agv1's own navigation timer measured the 20 ms (agv2's did not), and nothing else reacted: the
+    lockstep clock waits for a slow node."""
+    groups = run.summary["timing"]["onboard_rate_groups"]
+    return (groups["agv1"]["navigation"]["max_us"] >= 20_000 > groups["agv2"]["navigation"]["p50_us"]
+            and not _onboard(run, "mode", "FAULT"))
+
+
 EXPECTED: dict[str, tuple[float, Check]] = {  # fault -> (when to stop, seconds after its start; what must show)
     "drive_fault": (3.0, _fault_with_the_load_on_board("driveFault")),
     "node_silence": (6.0, _fault_with_the_load_on_board("heartbeat")),
@@ -137,6 +145,7 @@ EXPECTED: dict[str, tuple[float, Check]] = {  # fault -> (when to stop, seconds 
     "battery_sag": (3.0, _voltage_sagged),
     "estop": (12.0, _estop_and_resume),
     "pedestrian_step_in": (4.0, _crossing),
+    "onboard_group_delay": (3.0, _slow_navigation),
 }
 
 

@@ -47,6 +47,7 @@ def test_every_fault_of_the_catalogue_parses_and_they_come_sorted_by_time(tmp_pa
         "{at_s: 8, agv: agv1, fault: battery_sag, voltage_drop_v: 4}",
         "{at_s: 10, agv: agv1, fault: estop, duration_s: 3, resume: false}",
         "{at_s: 11, agv: agv1, fault: pedestrian_step_in}",
+        "{at_s: 12, agv: agv1, fault: onboard_group_delay, delay_ms: 20}",
     )
     faults = s.faults
     assert {f.fault for f in faults} == set(CATALOGUE)
@@ -58,6 +59,7 @@ def test_every_fault_of_the_catalogue_parses_and_they_come_sorted_by_time(tmp_pa
     assert by_name["slippery_patch"].agv is None
     assert by_name["pedestrian_step_in"].params == {"distance_ahead_m": 1.5}
     assert by_name["estop"].params == {"resume": False}
+    assert by_name["onboard_group_delay"].params == {"group": "navigation", "delay_ms": 20.0}
     assert by_name["drive_fault"].label == "#0 drive_fault on agv1 at 9 s"
     assert len(describe_catalogue()) == len(CATALOGUE)
 
