@@ -1,0 +1,268 @@
+"""The real-time bench: plant, one onboard computer and the fleet manager as three processes on the wall
+clock (CAN over the agv_tcp hub, Zenoh over plain sessions), and the pacing on its own.
+
+    .venv/bin/python bench/realtime_bench.py [--duration-s 60] [--rt-priority 10] [--write]
+
+1. Pacing alone (`--pacing-s` per setting, 0 to skip): a 200 Hz task that burns 300 us, paced by
+   hil/realtime.py with spin 0 / 200 / 500 us, side by side: start lateness p50 / p99 / max and CPU.
+2. The three processes for `--duration-s` on a one-vehicle scenario of small_warehouse whose tasks keep
+   the vehicle driving; the wheel loop's start-to-start period error (onboard/timing.py, wall clock)
+   p50 / p99 / max, its overruns (execution past the 2.5 ms deadline) and skipped releases; the Zenoh
+   state latency, publisher send to an observer's receipt, from the publisher's HLC timestamp (same
+   host: one clock), p50 / p99 / max.
+
+--write replaces the "Real-time bench" section of BENCHMARKS.md (run it on a quiet machine).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from hil.realtime import RealtimeScheduler, set_realtime_priority
+from hil.scenario import LAYOUTS_DIR
+from interfaces.rates import RATE_GROUPS
+from interfaces.vda5050 import Topic, topic_key
+from interfaces.zenoh_transport import free_loopback_endpoint, session_config
+from tools.benchmarks_md import write_section
+
+REPO = Path(__file__).resolve().parents[1]
+AGV = Path(sys.executable).with_name("agv")
+BURN_US = 300
+SCENARIO = """\
+scenario:
+  name: realtime_bench
+  layout: small_warehouse
+  vehicle: mx1
+  seed: 3
+  time_limit_s: 100000
+  agvs:
+    - {serial: agv1, start_node: P1}
+  tasks:
+"""
+# Back and forth between the two aisles, one task every 30 s: the vehicle keeps driving for the whole run.
+TASK_PAIRS = (("A2", "B2"), ("B4", "A4"), ("A3", "B3"), ("B2", "A2"), ("A4", "B4"), ("B3", "A3"))
+
+
+def _pct(values: list[float]) -> tuple[float, float, float]:
+    a = np.asarray(values, dtype=float)
+    if not a.size:
+        return (float("nan"),) * 3  # type: ignore[return-value]
+    return float(np.percentile(a, 50)), float(np.percentile(a, 99)), float(a.max())
+
+
+# -- 1. pacing alone ------------------------------------------------------------------------------------
+def pacing(seconds: float, spins: tuple[int, ...]) -> list[dict[str, Any]]:
+    rows = []
+    for spin_us in spins:
+        scheduler = RealtimeScheduler(RATE_GROUPS, spin_us=spin_us)
+
+        def burn(_t: int) -> None:
+            end = time.perf_counter_ns() + BURN_US * 1000
+            while time.perf_counter_ns() < end:
+                pass
+
+        scheduler.add("wheel_loop", "bench", burn)
+        scheduler.run(seconds)
+        s = scheduler.summary()
+        w = s["groups"]["wheel_loop"]
+        rows.append({"spin_us": spin_us, "lateness_p50_us": w["lateness_p50_us"],
+                     "lateness_p99_us": w["lateness_p99_us"], "lateness_max_us": w["lateness_max_us"],
+                     "period_error_p99_us": w["period_wall_clock"]["error_p99_us"], "cpu_percent": s["cpu_percent"],
+                     "releases": w["releases_run"], "skipped": w["skipped_releases"]})
+    return rows
+
+
+# -- 2. three processes ---------------------------------------------------------------------------------
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+class StateLatency:
+    """Subscribes to the vehicle's state on a session of its own connected to the vehicle's endpoint."""
+
+    def __init__(self, endpoint: str, key: str) -> None:
+        self.samples_us: list[float] = []
+        self.untimestamped = 0
+        self._lock = threading.Lock()
+        self._session = zenoh.open(session_config(connect=[endpoint]))
+        self._sub = self._session.declare_subscriber(key, self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        now_s = time.time()
+        ts = sample.timestamp
+        if ts is None:
+            self.untimestamped += 1
+            return
+        with self._lock:
+            self.samples_us.append((now_s - ts.get_time().timestamp()) * 1e6)
+
+    def close(self) -> None:
+        self._sub.undeclare()  # type: ignore[no-untyped-call]
+        self._session.close()  # type: ignore[no-untyped-call]
+
+
+def _observer(endpoint: str, key: str, rt_priority: int) -> StateLatency:
+    """The observer's session opened on a thread at the processes' priority: Zenoh's runtime threads are
+    made with this process's first session and inherit it (a fleet manager on its own host is not
+    preempted by five other engineers' jobs either)."""
+    made: list[StateLatency] = []
+
+    def open_it() -> None:
+        set_realtime_priority(rt_priority)
+        made.append(StateLatency(endpoint, key))
+
+    t = threading.Thread(target=open_it)
+    t.start()
+    t.join()
+    return made[0]
+
+
+def processes(duration_s: float, rt_priority: int, spin_us: int | None, out: Path) -> dict[str, Any]:
+    out.mkdir(parents=True, exist_ok=True)
+    scenario = out / "scenario.yaml"
+    tasks = []
+    for i in range(max(1, int(duration_s // 30) + 1)):
+        a, b = TASK_PAIRS[i % len(TASK_PAIRS)]
+        tasks.append(f"    - {{from: {a}, to: {b}, release_s: {1 + 30 * i}}}")
+    scenario.write_text(SCENARIO + "\n".join(tasks) + "\n")
+    fleet_ep, onboard_ep = free_loopback_endpoint(), free_loopback_endpoint()
+    can = f"agv_tcp:127.0.0.1:{_free_port()}"
+    fleet_cfg = out / "fleet.yaml"
+    fleet_cfg.write_text(json.dumps({"daemon": {
+        "layout_path": str(LAYOUTS_DIR / "small_warehouse.yaml"), "db_path": str(out / "fleet.sqlite"),
+        "listen": [fleet_ep], "connect": [], "rate_hz": 10.0}}))
+    rt = ["--rt-priority", str(rt_priority)] + ([] if spin_us is None else ["--spin-us", str(spin_us)])
+    commands = {
+        "fleet": ["fleet", "serve", "--config", str(fleet_cfg)],
+        "plant": ["plant", "serve", "--scenario", str(scenario), "--can", can, "--fleet", fleet_ep, *rt,
+                  "--summary", str(out / "plant.json")],
+        "onboard": ["onboard", "run", "--can", can, "--zenoh", fleet_ep, "--zenoh-listen", onboard_ep, "--agv-id",
+                    "agv1", "--scenario", str(scenario), "--duration-s", str(duration_s), *rt,
+                    "--summary", str(out / "onboard.json")],
+    }
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    observer: StateLatency | None = None
+    try:
+        for name in ("fleet", "plant", "onboard"):
+            log = (out / f"{name}.log").open("wb")
+            procs[name] = subprocess.Popen([str(AGV), *commands[name]], cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
+                                           env={**os.environ, "PYTHONUNBUFFERED": "1"})
+            time.sleep(1.0)
+        observer = _observer(onboard_ep, topic_key("agv-stack", "agv1", Topic.STATE), rt_priority)
+        if procs["onboard"].wait(timeout=duration_s + 60) != 0:
+            raise RuntimeError(f"onboard run failed: {(out / 'onboard.log').read_text()[-2000:]}")
+    finally:
+        if observer is not None:
+            observer.close()
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in procs.values():
+            p.wait(timeout=20)
+    onboard = json.loads((out / "onboard.json").read_text())
+    plant = json.loads((out / "plant.json").read_text())
+    wheel = onboard["timing"]["onboard_rate_groups"]["agv1"]["wheel_loop"]
+    sched = onboard["timing"]["realtime_scheduler"]
+    assert observer is not None
+    return {"onboard": onboard, "plant": plant, "wheel": wheel, "wheel_sched": sched["groups"]["wheel_loop"],
+            "onboard_cpu_percent": sched["cpu_percent"],
+            "plant_cpu_percent": plant["timing"]["realtime_scheduler"]["cpu_percent"],
+            "state_latency_us": _pct(observer.samples_us), "state_messages": len(observer.samples_us),
+            "state_untimestamped": observer.untimestamped, "command": commands}
+
+
+def _pacing_thread(prio: int, seconds: float, result: list[list[dict[str, Any]]]) -> None:
+    policy = set_realtime_priority(prio)  # this thread only
+    rows = pacing(seconds, (0, 200, 500))
+    for row in rows:
+        row["policy"] = policy
+    result.append(rows)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--duration-s", type=float, default=60.0)
+    parser.add_argument("--rt-priority", type=int, default=10,
+                        help="SCHED_FIFO priority of plant and onboard (0: normal)")
+    parser.add_argument("--spin-us", type=int, help="override the processes' spin (default: theirs)")
+    parser.add_argument("--pacing-s", type=float, default=10.0, help="seconds per pacing setting (0: skip)")
+    parser.add_argument("--out", type=Path, help="run folder (default: a temporary one)")
+    parser.add_argument("--write", action="store_true", help="rewrite BENCHMARKS.md's Real-time bench section")
+    args = parser.parse_args()
+    command = " ".join(["bench/realtime_bench.py", *sys.argv[1:]])
+    load_before = os.getloadavg()
+    pace: list[dict[str, Any]] = []
+    if args.pacing_s > 0:
+        for prio in sorted({0, args.rt_priority}):
+            # In a thread of its own so that SCHED_FIFO does not stick to this process's main thread.
+            result: list[list[dict[str, Any]]] = []
+            t = threading.Thread(target=_pacing_thread, args=(prio, args.pacing_s, result))
+            t.start()
+            t.join()
+            pace += result[0]
+    with tempfile.TemporaryDirectory(prefix="agv-rt-") as tmp:
+        r = processes(args.duration_s, args.rt_priority, args.spin_us, args.out or Path(tmp))
+    load_after = os.getloadavg()
+    wheel, ws = r["wheel"], r["wheel_sched"]
+    p = wheel["period_wall_clock"]
+    overrun_pct = 100.0 * wheel["overruns"] / wheel["count"] if wheel["count"] else 0.0
+    lat = r["state_latency_us"]
+    agv = r["onboard"]["agvs"]["agv1"]
+    lines = [
+        f"Command: `.venv/bin/python {command}`  ",
+        f"Machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}; load average "
+        f"{load_before[0]:.1f} before, {load_after[0]:.1f} after (1 min); priority {r['onboard']['priority']}.",
+        "",
+        f"Three processes (`agv plant serve`, `agv onboard run`, `agv fleet serve`) for {args.duration_s:g} s, one "
+        f"vehicle driving tasks in small_warehouse: {agv['orders_accepted']} orders, {agv['nodes_traversed']} nodes, "
+        f"{r['plant']['agvs']['agv1']['distance_driven_m']:.1f} m, final mode {agv['mode']}, errors {agv['errors']}. "
+        f"CPU: onboard {r['onboard_cpu_percent']:.0f} %, plant {r['plant_cpu_percent']:.0f} % of one core.",
+        "",
+        "| metric | p50 | p99 | max | goal |",
+        "| --- | ---: | ---: | ---: | --- |",
+        f"| wheel loop (200 Hz) period error, wall clock (us) | {p['error_p50_us']:.1f} | {p['error_p99_us']:.1f} | "
+        f"{p['error_max_us']:.1f} | p99 < 1000 |",
+        f"| wheel loop start lateness against its release (us) | {ws['lateness_p50_us']:.1f} | "
+        f"{ws['lateness_p99_us']:.1f} | {ws['lateness_max_us']:.1f} | |",
+        f"| wheel loop execution (us) | {wheel['p50_us']:.1f} | {wheel['p99_us']:.1f} | {wheel['max_us']:.1f} | |",
+        f"| Zenoh state latency, send to receipt (us), {r['state_messages']} messages | {lat[0]:.0f} | {lat[1]:.0f} | "
+        f"{lat[2]:.0f} | p99 < 2000 |",
+        "",
+        f"Wheel loop: {wheel['count']} runs, {wheel['overruns']} overruns of the 2.5 ms deadline "
+        f"({overrun_pct:.3f} %, goal < 0.1 %), {p['late']} late periods, {ws['skipped_releases']} skipped releases.",
+    ]
+    if pace:
+        lines += ["", f"Pacing alone (hil/realtime.py): a 200 Hz task burning {BURN_US} us, {args.pacing_s:g} s per "
+                  "row, side by side:", "",
+                  "| policy | spin (us) | lateness p50 (us) | p99 | max | period error p99 (us) | CPU % | skipped |",
+                  "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+        lines += [f"| {row['policy']} | {row['spin_us']} | {row['lateness_p50_us']:.1f} | "
+                  f"{row['lateness_p99_us']:.1f} | {row['lateness_max_us']:.1f} | {row['period_error_p99_us']:.1f} | "
+                  f"{row['cpu_percent']:.1f} | {row['skipped']} |" for row in pace]
+    body = "\n".join(lines)
+    print(body)
+    if args.write:
+        print(f"updated {write_section('realtime-bench', 'Real-time bench', body)}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

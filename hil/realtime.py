@@ -1,0 +1,302 @@
+"""Real-time pacing: the rate groups of `RATE_GROUPS` run on the wall clock (time.monotonic_ns) instead
+of the lockstep bench's simulated clock.
+
+Each group is released at absolute instants start + k * period, so lateness never accumulates into
+drift. The scheduler sleeps until `spin_us` before the earliest release, then spins on the clock for the
+rest (time.sleep alone wakes 50-100 us late on Linux: the timer slack plus the wake-up); `spin_us=0`
+sleeps only. Groups due at the same instant run in table order, as in lockstep. A group that is still
+late by a whole period or more either skips the missed releases but the latest, which runs at once
+(control loops: `catch_up=False`; the grid goes on, no burst), or runs them all, in time order with the
+other groups, up to `max_backlog` periods (a plant, whose simulated time must keep up with the wall clock).
+
+Per group the scheduler keeps the lateness of each start against its release, the skipped releases,
+and the execution time and period statistics of `onboard/timing.py` (`GroupTimer`).
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import gc
+import logging
+import os
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from types import FrameType
+from typing import Any, Literal
+
+import zenoh
+
+from interfaces.rates import RateGroup
+from interfaces.zenoh_transport import session_config
+from onboard.timing import GroupTimer, LogHistogram
+
+log = logging.getLogger(__name__)
+
+DEFAULT_SPIN_US = 200  # spin this long before a release (bench/realtime_bench.py measures 0 against this)
+PLANT_PHASE_US = 0  # the plant's grid on the host's whole seconds
+ONBOARD_PHASE_US = 5000  # onboard half an IMU period later: each 10 ms IMU sample is in before estimation
+MAX_SLEEP_SLICE_NS = 100_000_000  # the longest single sleep: the slowest group's period
+BEFORE_FIRST_LEAD_NS = 1_000_000  # `before_first` runs this long before the first release
+TaskTime = Literal["release", "now"]  # what a task is told the time is: its release instant or the clock
+
+
+class RealtimeClock:
+    """Microseconds since the run's start on time.monotonic_ns; UTC from the system clock (`Clock`)."""
+
+    def __init__(self, start_ns: int | None = None) -> None:
+        self.start_ns = time.monotonic_ns() if start_ns is None else start_ns
+
+    @classmethod
+    def aligned(cls, phase_us: int = 0, lead_s: float = 0.0) -> RealtimeClock:
+        """A clock whose zero is the next whole second of CLOCK_MONOTONIC, plus `phase_us`, at least `lead_s`
+        from now (the time until then reads negative; a scheduler's first release is at zero).
+
+        Zero at a release: device firmware counts its periods from time zero and would catch up on every
+        period it missed in a burst of frames. On a whole second: CLOCK_MONOTONIC is one clock for every
+        process of a host, so processes started at any time share one grid of release instants, at a
+        chosen phase to each other; the plant's IMU sample, sent at a 10 ms instant of its grid, reaches an
+        onboard process released `phase_us` later well before its estimation runs instead of racing it
+        (docs/decisions.md)."""
+        now = time.monotonic_ns()
+        earliest = now + round(lead_s * 1e9)
+        start = earliest - earliest % 1_000_000_000 + phase_us * 1000
+        while start < earliest:
+            start += 1_000_000_000
+        return cls(start)
+
+    def now_ns(self) -> int:
+        return time.monotonic_ns() - self.start_ns
+
+    def now_us(self) -> int:
+        return (time.monotonic_ns() - self.start_ns) // 1000
+
+    def now_s(self) -> float:
+        return (time.monotonic_ns() - self.start_ns) / 1e9
+
+    def utc(self) -> dt.datetime:
+        return dt.datetime.now(dt.UTC)
+
+
+@dataclass
+class _Group:
+    group: RateGroup
+    period_ns: int
+    tasks: list[Callable[[int], None]] = field(default_factory=list)
+    next_release_ns: int = 0
+    lateness_ns: LogHistogram = field(default_factory=LogHistogram)
+    skipped: int = 0
+    timer: GroupTimer | None = None
+
+    def run_all(self, now_us: int) -> None:
+        for task in self.tasks:
+            task(now_us)
+
+
+class RealtimeScheduler:
+    """`add` as LockstepScheduler's; `run` paces the groups that have tasks until `duration_s` or `stop`."""
+
+    def __init__(self, groups: Sequence[RateGroup], clock: RealtimeClock | None = None, *,
+                 spin_us: int = DEFAULT_SPIN_US, catch_up: bool = False, max_backlog: int = 50,
+                 task_time: TaskTime = "now") -> None:
+        self.clock = clock or RealtimeClock()
+        self.spin_ns = spin_us * 1000
+        self.catch_up = catch_up
+        self.max_backlog = max_backlog
+        self.task_time = task_time
+        self._groups = {g.name: _Group(g, g.period_us * 1000) for g in groups}
+        self._order = [g.name for g in groups]
+        self.loops = 0
+        self.spin_ns_total = 0
+        self.sleep_ns_total = 0
+        self.wall_s = 0.0
+        self.cpu_s = 0.0
+
+    def add(self, group: str, node: str, task: Callable[[int], None]) -> None:
+        if group not in self._groups:
+            raise KeyError(f"no rate group {group!r} in the table")
+        self._groups[group].tasks.append(task)
+
+    def run(self, duration_s: float | None = None, stop: threading.Event | None = None,
+            before_first: Callable[[], None] | None = None) -> str:
+        """Run from the clock's present (or its zero, if later) until `duration_s` of its time or `stop`;
+        returns why it ended. `before_first` runs just before the first release (e.g. to drop what a bus
+        queued while the process was starting)."""
+        stop = stop or threading.Event()
+        active = [self._groups[name] for name in self._order if self._groups[name].tasks]
+        if not active:
+            raise RuntimeError("no tasks to schedule")
+        clock = self.clock
+        first_ns = clock.now_ns()
+        for g in active:
+            g.timer = g.timer or GroupTimer(g.group)
+            # On the groups' common grid (multiples of each period from the clock's start): groups due at
+            # the same instant really are released together.
+            # The first release is at zero or after (a clock made with a lead reads negative until then).
+            g.next_release_ns = max(0, -(-first_ns // g.period_ns) * g.period_ns)
+        end_ns = None if duration_s is None else max(first_ns, 0) + round(duration_s * 1e9)  # from the first release
+        if before_first is not None:
+            first_release_ns = min(g.next_release_ns for g in active)
+            self._wait_until(clock.start_ns + first_release_ns - BEFORE_FIRST_LEAD_NS, stop)
+            before_first()
+        cpu0, wall0 = time.process_time(), time.perf_counter()
+        ended = "duration"
+        try:
+            while True:
+                if stop.is_set():
+                    ended = "stopped"
+                    break
+                release_ns = min(g.next_release_ns for g in active)
+                if end_ns is not None and release_ns >= end_ns:
+                    break
+                self._wait_until(clock.start_ns + release_ns, stop)
+                if stop.is_set():
+                    ended = "stopped"
+                    break
+                self.loops += 1
+                # Releases are taken in time order, groups of one instant in table order: a plant catching
+                # up interleaves its firmware and physics steps as they would have run.
+                for g in active:
+                    if g.next_release_ns == release_ns:
+                        self._run_group(g)
+        finally:
+            self.cpu_s += time.process_time() - cpu0
+            self.wall_s += time.perf_counter() - wall0
+        return ended
+
+    def _run_group(self, g: _Group) -> None:
+        timer = g.timer
+        assert timer is not None
+        release_ns = g.next_release_ns
+        start_ns = time.monotonic_ns() - self.clock.start_ns
+        g.lateness_ns.record(start_ns - release_ns)
+        t_us = release_ns // 1000 if self.task_time == "release" else start_ns // 1000
+        timer.run(g.run_all, t_us)
+        g.next_release_ns += g.period_ns
+        after_ns = time.monotonic_ns() - self.clock.start_ns
+        behind = (after_ns - g.next_release_ns) // g.period_ns + 1  # releases already past, this one included
+        if behind <= 0:
+            return
+        if self.catch_up and behind < self.max_backlog:
+            return  # the next release is due at once: the loop runs it (a plant's time must keep up)
+        # Skip all but the latest release already past: that one runs at once, late, and the grid goes on
+        # (no drift, no burst; a control loop is better served by one late cycle than by a missing one).
+        g.skipped += behind - 1
+        g.next_release_ns += (behind - 1) * g.period_ns
+
+    def _wait_until(self, deadline_ns: int, stop: threading.Event) -> None:
+        mono = time.monotonic_ns
+        now = mono()
+        remaining = deadline_ns - now
+        if remaining <= 0:
+            return
+        sleep_ns = remaining - self.spin_ns
+        if sleep_ns > 0:
+            self.sleep_ns_total += sleep_ns
+            # time.sleep resumes after a signal handler (PEP 475): long waits (the start) go in slices that
+            # look at `stop` in between, so that Ctrl-C is not held up.
+            while sleep_ns > MAX_SLEEP_SLICE_NS and not stop.is_set():
+                time.sleep(MAX_SLEEP_SLICE_NS / 1e9)
+                sleep_ns = deadline_ns - self.spin_ns - mono()
+            if stop.is_set():
+                return
+            if sleep_ns > 0:
+                time.sleep(sleep_ns / 1e9)
+        spin_start = mono()
+        while mono() < deadline_ns:
+            pass
+        self.spin_ns_total += max(mono() - spin_start, 0)
+
+    def summary(self) -> dict[str, Any]:
+        groups: dict[str, Any] = {}
+        for name in self._order:
+            g = self._groups[name]
+            if not g.tasks or g.timer is None:
+                continue
+            late = g.lateness_ns
+            groups[name] = {
+                "releases_run": late.count, "skipped_releases": g.skipped,
+                "lateness_p50_us": round(late.percentile(50) / 1000, 2),
+                "lateness_p99_us": round(late.percentile(99) / 1000, 2),
+                "lateness_p999_us": round(late.percentile(99.9) / 1000, 2),
+                "lateness_max_us": round(late.max / 1000, 2),
+                **g.timer.summary(),
+            }
+        return {
+            "spin_us": self.spin_ns // 1000, "catch_up": self.catch_up, "task_time": self.task_time,
+            "wall_s": round(self.wall_s, 3), "cpu_s": round(self.cpu_s, 3),
+            "cpu_percent": round(100 * self.cpu_s / self.wall_s, 1) if self.wall_s else 0.0,
+            "spin_percent": round(100 * self.spin_ns_total / 1e9 / self.wall_s, 2) if self.wall_s else 0.0,
+            "loops": self.loops, "groups": groups,
+        }
+
+
+def set_realtime_priority(priority: int) -> str:
+    """Put this process under SCHED_FIFO at `priority` (1-99; needs CAP_SYS_NICE): it then preempts every
+    normal process at each release. Returns what was done, for the summary; a refusal is reported, not
+    raised (the run goes on at normal priority)."""
+    if priority <= 0:
+        return "normal (SCHED_OTHER)"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError, AttributeError) as exc:
+        log.warning("SCHED_FIFO %d refused (%s): running at normal priority", priority, exc)
+        return f"normal (SCHED_FIFO {priority} refused: {exc})"
+    return f"SCHED_FIFO {priority}"
+
+
+def freeze_heap() -> None:
+    """Collect once and move every object made so far (modules, the built stack) out of the collector's
+    generations (gc.freeze): a full collection during the run then walks only what the run allocates."""
+    gc.collect()
+    gc.freeze()
+
+
+@contextmanager
+def stop_on_signals(stop: threading.Event) -> Iterator[None]:
+    """SIGINT and SIGTERM set `stop` (on the main thread only; elsewhere a no-op)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_signal(signum: int, _frame: FrameType | None) -> None:
+        log.info("signal %s: stopping", signal.Signals(signum).name)
+        stop.set()
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def open_realtime_session(listen: Sequence[str] = (), connect: Sequence[str] = (), mode: str = "peer",
+                          timestamping: bool = True) -> zenoh.Session:
+    """A plain Zenoh session (interfaces/zenoh_transport.py's config); with `timestamping` every sample it
+    publishes carries the publisher's HLC time, from which a subscriber on the same host measures latency."""
+    conf = session_config(listen, connect, mode)
+    if timestamping:
+        conf.insert_json5("timestamping/enabled", "true")
+    return zenoh.open(conf)
+
+
+def run_router(listen: Sequence[str], connect: Sequence[str] = (), stop: threading.Event | None = None,
+               on_ready: Callable[[], None] | None = None) -> None:
+    """A Zenoh router (a Python session in router mode, no zenohd): sessions on other hosts connect to it and
+    it routes between them. Runs until `stop` or SIGINT/SIGTERM."""
+    stop = stop or threading.Event()
+    session = zenoh.open(session_config(listen, connect, mode="router"))
+    try:
+        log.info("zenoh router %s up: listen %s, connect %s", session.info.zid(), list(listen), list(connect))
+        if on_ready is not None:
+            on_ready()
+        with stop_on_signals(stop):
+            while not stop.wait(0.2):
+                pass
+    finally:
+        session.close()  # type: ignore[no-untyped-call]  # untyped in zenoh's stub
+        log.info("zenoh router stopped")

@@ -1,0 +1,190 @@
+"""The real-time bench as separate processes on loopback: `agv plant serve`, `agv onboard run`,
+`agv fleet serve` (and `agv zenoh router`), CAN over the agv_tcp hub, Zenoh over plain sessions."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from fleet_manager import daemon
+from hil.scenario import LAYOUTS_DIR
+from interfaces.zenoh_transport import free_loopback_endpoint
+
+REPO = Path(__file__).resolve().parents[2]
+AGV = Path(sys.executable).with_name("agv")
+ONBOARD_S = 11.0
+# SCHED_FIFO where allowed (falls back to normal priority with a warning): on a machine shared with other
+# work a normal-priority process is preempted for tens of ms, and a drive faults after 50 ms without SYNC.
+RT = ("--rt-priority", "10")
+
+SCENARIO = """\
+scenario:
+  name: realtime_test
+  layout: small_warehouse
+  vehicle: mx1
+  seed: 3
+  time_limit_s: 600
+  agvs:
+    - {serial: agv1, start_node: P1}
+  tasks:
+    - {from: A2, to: B2, release_s: 0.5}
+"""
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+def _agv(*args: str, log: Path) -> subprocess.Popen[bytes]:
+    out = log.open("wb")
+    # The installed `agv` script: `python -m tools.cli` from the repository root would find the root's stale
+    # agv_stack.egg-info first, whose entry points predate agv_tcp.
+    return subprocess.Popen([str(AGV), *args], cwd=REPO, stdout=out,
+                            stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+
+
+@contextmanager
+def _processes() -> Iterator[list[subprocess.Popen[bytes]]]:
+    procs: list[subprocess.Popen[bytes]] = []
+    try:
+        yield procs
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def _stop(p: subprocess.Popen[bytes]) -> int:
+    p.send_signal(signal.SIGTERM)
+    return p.wait(timeout=15)
+
+
+def _fleet_config(tmp: Path, listen: list[str], connect: list[str]) -> Path:
+    path = tmp / "fleet.yaml"
+    path.write_text(json.dumps({"daemon": {
+        "layout_path": str(LAYOUTS_DIR / "small_warehouse.yaml"), "db_path": str(tmp / "fleet.sqlite"),
+        "listen": listen, "connect": connect, "rate_hz": 10.0}}), encoding="utf-8")
+    return path
+
+
+def _check_run(tmp: Path, fleet_tasks: list[dict[str, object]], drove: bool = True) -> None:
+    onboard = json.loads((tmp / "onboard.json").read_text())
+    plant = json.loads((tmp / "plant.json").read_text())
+    agv = onboard["agvs"]["agv1"]
+    logs = "\n".join(f"--- {p.name}\n{p.read_text()[-1500:]}" for p in sorted(tmp.glob("*.log")))
+    # The drives booted over the TCP bus: the master reached operation and exchanged PDOs all run long.
+    assert agv["can_frames_received"] > 4000, logs
+    assert agv["can_bus"]["per_id"]["0x181"]["count"] > 1000  # TPDO1 of drive 1, on every SYNC
+    assert agv["mode"] != "BOOT", logs
+    # The order came over Zenoh and the vehicle drove along it in the plant.
+    assert agv["orders_accepted"] >= 1, logs
+    if drove:
+        assert plant["agvs"]["agv1"]["distance_driven_m"] > 0.3, logs
+    assert any(t["vehicle"] == "agv1" for t in fleet_tasks), fleet_tasks
+    # Both ended on SIGTERM / their duration and wrote the summary with onboard/timing.py's figures.
+    assert onboard["ended_by"] == "duration" and plant["ended_by"] == "stopped"
+    wheel = onboard["timing"]["onboard_rate_groups"]["agv1"]["wheel_loop"]
+    assert wheel["count"] > 0.8 * ONBOARD_S * 200
+    assert plant["can_hub"]["garbage_bytes"] == 0
+
+
+@pytest.mark.slow
+def test_plant_onboard_and_fleet_as_three_processes(tmp_path: Path) -> None:
+    scenario = tmp_path / "scenario.yaml"
+    scenario.write_text(SCENARIO)
+    fleet_ep = free_loopback_endpoint()
+    can = f"agv_tcp:127.0.0.1:{_free_port()}"
+    with _processes() as procs:
+        procs.append(fleet := _agv("fleet", "serve", "--config", str(_fleet_config(tmp_path, [fleet_ep], [])),
+                                   log=tmp_path / "fleet.log"))
+        procs.append(plant := _agv("plant", "serve", "--scenario", str(scenario), "--can", can, "--fleet", fleet_ep,
+                                   *RT, "--summary", str(tmp_path / "plant.json"), log=tmp_path / "plant.log"))
+        onboard = _agv("onboard", "run", "--can", can, "--zenoh", fleet_ep, "--agv-id", "agv1", "--scenario",
+                       str(scenario), "--duration-s", str(ONBOARD_S), *RT, "--summary", str(tmp_path / "onboard.json"),
+                       log=tmp_path / "onboard.log")
+        procs.append(onboard)
+        tasks = _watch_tasks(fleet_ep, onboard, tmp_path)
+        assert _stop(plant) == 0
+        assert _stop(fleet) == 0
+    _check_run(tmp_path, tasks)
+
+
+@pytest.mark.slow
+def test_onboard_and_fleet_reach_each_other_only_through_a_router(tmp_path: Path) -> None:
+    scenario = tmp_path / "scenario.yaml"
+    scenario.write_text(SCENARIO)
+    router_ep = free_loopback_endpoint()
+    can = f"agv_tcp:127.0.0.1:{_free_port()}"
+    with _processes() as procs:
+        procs.append(router := _agv("zenoh", "router", "--listen", router_ep, log=tmp_path / "router.log"))
+        # Neither the fleet manager nor the vehicle listens: the router is the only way between them (the
+        # vehicle is the router's client; the fleet manager a peer connected to it).
+        procs.append(fleet := _agv("fleet", "serve", "--config", str(_fleet_config(tmp_path, [], [router_ep])),
+                                   log=tmp_path / "fleet.log"))
+        procs.append(plant := _agv("plant", "serve", "--scenario", str(scenario), "--can", can, "--fleet",
+                                   router_ep, *RT, "--summary", str(tmp_path / "plant.json"),
+                                   log=tmp_path / "plant.log"))
+        onboard = _agv("onboard", "run", "--can", can, "--zenoh", router_ep, "--zenoh-mode", "client",
+                       "--agv-id", "agv1", "--scenario",
+                       str(scenario), "--duration-s", str(ONBOARD_S), *RT, "--summary", str(tmp_path / "onboard.json"),
+                       log=tmp_path / "onboard.log")
+        procs.append(onboard)
+        tasks = _watch_tasks(router_ep, onboard, tmp_path, check_star=True)
+        assert _stop(plant) == 0
+        assert _stop(fleet) == 0
+        assert _stop(router) == 0
+    # What crosses the router is checked (state to the fleet, the order to the vehicle), not the driving: the
+    # three-process test covers that, and a fourth process on two loaded cores makes a 20 ms PDO gap likelier.
+    _check_run(tmp_path, tasks, drove=False)
+
+
+def _watch_tasks(endpoint: str, onboard: subprocess.Popen[bytes], tmp: Path,
+                 check_star: bool = False) -> list[dict[str, object]]:
+    """The fleet manager's tasks, polled while the vehicle runs (a client session of its own); the
+    assignments seen on the way. With `check_star`, the client sees the router and no peer."""
+    seen: list[dict[str, object]] = []
+    deadline = time.monotonic() + 10.0
+    while True:  # the fleet manager (or router) may still be starting
+        try:
+            client = zenoh.open(_client_config(endpoint))
+            break
+        except zenoh.ZError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
+    with client:
+        while onboard.poll() is None:
+            tasks = daemon.list_tasks_remote(endpoint, timeout_s=10.0, session=client)
+            seen += [t for t in tasks if t.get("vehicle")]
+            if check_star:
+                assert len(client.info.routers_zid()) == 1 and not client.info.peers_zid()
+            time.sleep(0.5)
+    assert onboard.wait(timeout=ONBOARD_S + 20) == 0, (tmp / "onboard.log").read_text()
+    return seen
+
+
+def _client_config(endpoint: str) -> zenoh.Config:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    return conf
