@@ -1,0 +1,331 @@
+"""`agv train nav`: SAC on the fast navigation environment (Layout A, domain randomised), then the
+evaluation table over layouts A-D at maximum density, the weights (models/nav_sac_<variant>.pt), the
+model card beside them and the learning curve (docs/figures/nav_sac_<variant>_curve.png).
+
+The training budget is a session on a 2-core machine, not the seed's 1e6 steps (docs/decisions.md):
+`TrainConfig` defaults are what the shipped models were trained with; `--config FILE` (YAML, keys of
+`TrainConfig`, `sac:` and `env:` sub-mappings with keys of `SacConfig` and `NavEnvConfig`) overrides them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+import numpy.typing as npt
+import torch
+import yaml
+from tqdm import tqdm  # type: ignore[import-untyped]
+
+from interfaces.vehicle import VehicleSpec
+from learning.follower_controller import FollowerController, ResidualBatch
+from learning.nav_env import ENV_VERSION, EpisodeMetrics, NavBatch, NavEnvConfig, NavVecEnv, evaluation_config
+from learning.sac import ReplayBuffer, Sac, SacConfig
+from onboard.nav_policy import RESIDUAL_SCALE as RESIDUAL_SHARE
+from onboard.nav_policy import Variant, action_limits, obs_dim, save_policy
+
+PolicyFn = Callable[[npt.NDArray[np.float32]], npt.NDArray[np.float64]]  # observations (N, obs dim) -> unit actions
+BatchFactory = Callable[[NavEnvConfig, int, int | None, VehicleSpec | None], NavBatch]
+EVAL_LAYOUTS = ("A", "B", "C", "D")
+EVAL_SEED = 20_261_215  # evaluation episodes are drawn from their own stream, apart from training's
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    variant: Variant = "holonomic"
+    steps: int = 240_000  # environment transitions (all envs together)
+    seed: int = 0
+    num_envs: int = 4
+    log_every: int = 4_000  # transitions between learning-curve points
+    checkpoint_every: int = 40_000
+    eval_episodes: int = 100  # per layout, at the end
+    max_wall_s: float | None = 1140.0  # stop collecting here if the steps take longer (the card says where)
+    sac: SacConfig = field(default_factory=lambda: SacConfig(warmup_steps=5_000, updates_per_step=0.25))
+    env: NavEnvConfig = field(default_factory=NavEnvConfig)
+
+
+# The residual variant (decision 60): the actor's mean starts at zero (the hybrid starts as the follower) with
+# a small exploration spread, a short warm-up (the follower already drives) and a 15 min collection budget.
+# (A critic burn-in of 2,000 updates, SacConfig.critic_burn_in_updates, did worse in the same budget.)
+RESIDUAL_TRAIN = TrainConfig(variant="residual", max_wall_s=900.0, sac=SacConfig(
+    warmup_steps=2_000, updates_per_step=0.25, zero_mean_init=True, residual_log_std=-1.0))
+
+
+def load_train_config(path: Path | None, **overrides: Any) -> TrainConfig:
+    """Defaults (the variant's: `RESIDUAL_TRAIN` for the residual one), then the YAML file, then the command
+    line's overrides (None: not given)."""
+    raw = (yaml.safe_load(path.read_text(encoding="utf-8")) or {}) if path is not None else {}
+    cfg = RESIDUAL_TRAIN if (overrides.get("variant") or raw.get("variant")) == "residual" else TrainConfig()
+    if path is not None:
+        known = {f.name for f in dataclasses.fields(TrainConfig)}
+        unknown = set(raw) - known
+        if unknown:
+            raise ValueError(f"{path}: unknown keys {sorted(unknown)} (expected some of {sorted(known)})")
+        sac = replace(cfg.sac, **raw.pop("sac", {}))
+        env_raw = raw.pop("env", {})
+        for key in ("route_hops", "pedestrians", "peer_agvs", "scanner_noise_m", "pedestrian_speed_range_m_s",
+                    "peer_speed_m_s"):
+            if key in env_raw:
+                env_raw[key] = tuple(env_raw[key])
+        cfg = replace(cfg, sac=sac, env=replace(cfg.env, **env_raw), **raw)
+    cfg = replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
+    return replace(cfg, env=replace(cfg.env, variant=cfg.variant))
+
+
+@dataclass
+class CurvePoint:
+    steps: int
+    wall_s: float
+    mean_return: float  # over the last 100 training episodes (stochastic policy)
+    success_rate: float
+    collision_rate: float
+    alpha: float
+
+
+@dataclass
+class TrainResult:
+    agent: Sac
+    config: TrainConfig
+    curve: list[CurvePoint]
+    wall_s: float
+    episodes: int
+    updates: int
+    steps: int  # transitions collected: cfg.steps unless max_wall_s cut the run short
+
+
+def train(cfg: TrainConfig, checkpoint_dir: Path | None = None, progress: bool = True,
+          vehicle: VehicleSpec | None = None) -> TrainResult:
+    """Collect with the stochastic policy from `num_envs` episodes at once; one gradient update per
+    1 / updates_per_step transitions after the warm-up (uniform random actions until then). `vehicle`
+    replaces the MX-1 of interfaces/data (a test's agile vehicle)."""
+    start = time.perf_counter()
+    batch = _batch_factory(cfg.variant)(cfg.env, cfg.num_envs, cfg.seed, vehicle)
+    env = NavVecEnv(batch=batch)
+    act_dim, n_obs = env.batch.act.act_dim, obs_dim(cfg.variant)
+    agent = Sac(n_obs, act_dim, cfg.sac, cfg.seed)
+    buffer = ReplayBuffer(n_obs, act_dim, min(cfg.sac.buffer_size, cfg.steps), cfg.seed + 1)
+    explore = np.random.default_rng(cfg.seed + 2)
+    obs, _ = env.reset(seed=cfg.seed)
+    recent: deque[EpisodeMetrics] = deque(maxlen=100)
+    curve: list[CurvePoint] = []
+    episodes, credit, steps, next_log = 0, 0.0, 0, cfg.log_every
+    bar = tqdm(total=cfg.steps, disable=not progress, unit="step", desc=f"SAC {cfg.variant}", mininterval=2.0)
+    while steps < cfg.steps and (cfg.max_wall_s is None or time.perf_counter() - start < cfg.max_wall_s):
+        if steps < cfg.sac.warmup_steps:
+            action = explore.uniform(-1, 1, (cfg.num_envs, act_dim)).astype(np.float32)
+        else:
+            action = agent.act(obs)
+        next_obs, reward, terminated, _truncated, info = env.step(action)
+        # the transition's true next observation: the last one where the episode ended (same-step reset)
+        real_next = np.where(info["_final_obs"][:, None], info["final_obs"], next_obs)
+        buffer.add(obs, action, reward, real_next, terminated)
+        obs = next_obs
+        steps += cfg.num_envs
+        bar.update(cfg.num_envs)
+        for metrics in info["episodes"].values():
+            recent.append(metrics)
+            episodes += 1
+        if steps >= cfg.sac.warmup_steps:
+            credit += cfg.sac.updates_per_step * cfg.num_envs
+            while credit >= 1.0:
+                agent.update(buffer.sample(cfg.sac.batch_size))
+                credit -= 1.0
+        if steps >= next_log and recent:
+            point = _curve_point(steps, time.perf_counter() - start, recent, agent.alpha)
+            curve.append(point)
+            bar.set_postfix(ret=f"{point.mean_return:.1f}", succ=f"{point.success_rate:.2f}",
+                            coll=f"{point.collision_rate:.2f}", alpha=f"{point.alpha:.3f}")
+            next_log += cfg.log_every
+        if checkpoint_dir is not None and steps % cfg.checkpoint_every < cfg.num_envs:
+            agent.save(checkpoint_dir / "checkpoint.pt", {"steps": steps, "episodes": episodes})
+    bar.close()
+    return TrainResult(agent, cfg, curve, time.perf_counter() - start, episodes, agent.updates, steps)
+
+
+def _curve_point(steps: int, wall_s: float, recent: deque[EpisodeMetrics], alpha: float) -> CurvePoint:
+    n = len(recent)
+    return CurvePoint(steps, wall_s, float(np.mean([m.episode_return for m in recent])),
+                      sum(m.outcome == "success" for m in recent) / n,
+                      sum(m.outcome == "collision" for m in recent) / n, alpha)
+
+
+# -- evaluation ---------------------------------------------------------------------------------------------
+
+@dataclass
+class EvalRow:
+    layout: str
+    episodes: int
+    success_pct: float
+    collision_pct: float
+    timeout_pct: float
+    mean_return: float
+    path_length_m: float  # mean over successful episodes (the seed's path length), NaN without one
+    energy: float  # means over all episodes
+    smoothness: float
+
+
+def _batch_factory(variant: Variant) -> BatchFactory:
+    """The residual variant steps the hybrid (follower + residual under the stop layer)."""
+    return ResidualBatch if variant == "residual" else NavBatch
+
+
+def evaluate(policy: PolicyFn, config: NavEnvConfig, episodes: int = 100, seed: int = EVAL_SEED,
+             vehicle: VehicleSpec | None = None) -> tuple[EvalRow, list[EpisodeMetrics]]:
+    """The first episode of each of `episodes` parallel environments, all stepped together (for the
+    residual variant, the hybrid: the same episodes as `evaluate_controller`'s)."""
+    batch = _batch_factory(config.variant)(config, episodes, seed, vehicle)
+    obs = batch.reset_all()
+    done: dict[int, EpisodeMetrics] = {}
+    while len(done) < episodes:
+        res = batch.step(policy(obs))
+        for i, m in res.episodes.items():
+            done.setdefault(i, m)
+        obs = res.obs
+    ms = [done[i] for i in range(episodes)]
+    return summarise(config.layout, ms), ms
+
+
+def evaluate_controller(controller: Callable[[NavBatch], npt.NDArray[np.float64]], config: NavEnvConfig,
+                        episodes: int = 100, seed: int = EVAL_SEED, vehicle: VehicleSpec | None = None) -> tuple[
+        EvalRow, list[EpisodeMetrics]]:
+    """As `evaluate`, for a controller that reads the batch (pose, velocity, goal, scan, world geometry) and
+    returns body twists (N, 3), such as DWA or the route follower: the same episodes as the policies'."""
+    batch = NavBatch(config, episodes, seed, vehicle)
+    batch.reset_all()
+    done: dict[int, EpisodeMetrics] = {}
+    while len(done) < episodes:
+        res = batch.step_twist(controller(batch))
+        for i, m in res.episodes.items():
+            done.setdefault(i, m)
+    ms = [done[i] for i in range(episodes)]
+    return summarise(config.layout, ms), ms
+
+
+def summarise(layout: str, ms: list[EpisodeMetrics]) -> EvalRow:
+    n = len(ms)
+    ok = [m.path_length_m for m in ms if m.outcome == "success"]
+    return EvalRow(layout, n, 100.0 * sum(m.outcome == "success" for m in ms) / n,
+                   100.0 * sum(m.outcome == "collision" for m in ms) / n,
+                   100.0 * sum(m.outcome == "timeout" for m in ms) / n,
+                   float(np.mean([m.episode_return for m in ms])), float(np.mean(ok)) if ok else float("nan"),
+                   float(np.mean([m.energy for m in ms])), float(np.mean([m.smoothness for m in ms])))
+
+
+def evaluation_table(policy: PolicyFn, variant: Variant, episodes: int = 100) -> list[EvalRow]:
+    return [evaluate(policy, evaluation_config(layout, variant), episodes)[0] for layout in EVAL_LAYOUTS]
+
+
+def format_table(rows: list[EvalRow]) -> str:
+    lines = ["| layout | episodes | success % | collision % | timeout % | mean return | path m (successes) | energy "
+             "| smoothness |", "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    lines += [f"| {r.layout} | {r.episodes} | {r.success_pct:.1f} | {r.collision_pct:.1f} | {r.timeout_pct:.1f} | "
+              f"{r.mean_return:.2f} | {r.path_length_m:.2f} | {r.energy:.2f} | {r.smoothness:.2f} |" for r in rows]
+    return "\n".join(lines)
+
+
+def agent_policy(agent: Sac) -> PolicyFn:
+    def policy(obs: npt.NDArray[np.float32]) -> npt.NDArray[np.float64]:
+        return agent.act(obs, deterministic=True).astype(np.float64)
+    return policy
+
+
+# -- outputs ------------------------------------------------------------------------------------------------
+
+def plot_curve(result: TrainResult, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    steps = [p.steps for p in result.curve]
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    ax1.plot(steps, [p.mean_return for p in result.curve])
+    ax1.set_ylabel("mean return (last 100 episodes)")
+    ax1.set_title(f"SAC {result.config.variant}, Layout A, seed {result.config.seed} ({ENV_VERSION})")
+    ax1.grid(alpha=0.3)
+    ax2.plot(steps, [100 * p.success_rate for p in result.curve], label="success")
+    ax2.plot(steps, [100 * p.collision_rate for p in result.curve], label="collision")
+    ax2.set_ylabel("% of the last 100 episodes")
+    ax2.set_xlabel("environment steps")
+    ax2.legend()
+    ax2.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_card(path: Path, result: TrainResult, rows: list[EvalRow], command: str, figure: Path,
+               eval_wall_s: float, baseline: list[EvalRow] | None = None) -> Path:
+    cfg = result.config
+    weights = path.with_suffix(".pt").name
+    body = f"""# SAC navigation policy, {cfg.variant} variant (`{weights}`)
+
+Local planner between route nodes (issue 5, after seed 002): the actor of `onboard/nav_policy.py`
+(observation layout, action scaling and loader there), trained by `learning/train_nav.py`.
+
+## Training
+
+- Command: `{command}`
+- Environment: `learning/nav_env.py` {ENV_VERSION}, Layout A (`hil/layouts/warehouse_a.yaml`), domain randomised
+  (scanner noise U{cfg.env.scanner_noise_m} m, pedestrians {cfg.env.pedestrians[0]}..{cfg.env.pedestrians[1]},
+  peer AGVs {cfg.env.peer_agvs[0]}..{cfg.env.peer_agvs[1]}), routes of {cfg.env.route_hops[0]}..{cfg.env.route_hops[1]}
+  graph hops, {cfg.env.max_steps} steps at {cfg.env.control_hz:.0f} Hz, torch {torch.__version__}
+- Steps: {result.steps} environment transitions (asked {cfg.steps}, wall cap {cfg.max_wall_s} s;
+  {cfg.num_envs} environments), {result.updates} gradient updates, {result.episodes} training episodes
+  (the seed trains 1e6 steps: docs/decisions.md)
+- Seed: {cfg.seed}; wall time {result.wall_s:.0f} s on the shared 2-core machine (one torch thread)
+- SAC: {", ".join(f"{k} {v}" for k, v in dataclasses.asdict(cfg.sac).items())}
+- Learning curve: `{figure.as_posix()}`
+- Trained {dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")}
+
+## Evaluation
+
+Deterministic policy (the mean action), 100 episodes per layout at the seed's maximum density (5 pedestrians,
+3 peer AGVs, scanner noise 0.02 m), episodes from seed {EVAL_SEED} (wall time {eval_wall_s:.0f} s):
+
+{format_table(rows)}
+
+Seed 002's SAC (differential drive, 1e6 steps): A 78/3/19, B 80/1/19, C 80/1/19, D 66/1/33 (success /
+collision / timeout %), path 15.2-15.7 m over routes to its five goal points. Our episodes are shorter
+(1-3 route hops toward the next route node, as the hybrid planner uses the policy), so path, energy and
+smoothness are not comparable one to one.
+"""
+    if baseline is not None:
+        body += f"""
+## Hybrid against the follower alone
+
+The rows above are the hybrid (`learning/follower_controller.py`: the route follower's twist plus this
+residual, at most {RESIDUAL_SHARE} of the limits, under the follower's stop layer; decision 60). The
+follower alone with its stop layer (`FollowerController()`), the same episodes:
+
+{format_table(baseline)}
+"""
+    path.write_text(body, encoding="utf-8")
+    return path
+
+
+def run(cfg: TrainConfig, weights: Path, figure: Path, command: str, checkpoint_dir: Path | None,
+        progress: bool = True) -> tuple[TrainResult, list[EvalRow], Path]:
+    torch.set_num_threads(1)  # the shared 2-core machine: one core per training run
+    result = train(cfg, checkpoint_dir, progress)
+    save_policy(weights, result.agent.actor, action_limits(cfg.variant, NavBatch(cfg.env, 1).vehicle.limits),
+                {"env_version": ENV_VERSION, "steps": result.steps, "seed": cfg.seed, "wall_s": round(result.wall_s, 1),
+                 "command": command})
+    t0 = time.perf_counter()
+    rows = evaluation_table(agent_policy(result.agent), cfg.variant, cfg.eval_episodes)
+    eval_wall_s = time.perf_counter() - t0
+    baseline: list[EvalRow] | None = None
+    if cfg.variant == "residual":  # the follower alone on the same episodes: what the residual adds
+        baseline = [evaluate_controller(FollowerController(), evaluation_config(layout, "residual"),
+                                        cfg.eval_episodes)[0] for layout in EVAL_LAYOUTS]
+    plot_curve(result, figure)
+    card = write_card(weights.with_suffix(".md"), result, rows, command, figure, eval_wall_s, baseline)
+    return result, rows, card

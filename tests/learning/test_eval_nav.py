@@ -1,0 +1,65 @@
+"""The navigation evaluation table (learning/eval_nav.py): its shape, its row order, and the pairing of
+episodes across methods."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from learning import eval_nav
+from learning.nav_env import NavBatch, evaluation_config
+from learning.train_nav import EVAL_SEED
+
+COLUMNS = ["layout", "method", "episodes", "success %", "collision %", "timeout %", "mean return",
+           "path m (successes)", "energy", "smoothness"]
+
+
+def test_two_episode_table_has_every_column_and_the_rows_in_order() -> None:
+    methods = eval_nav.default_methods()
+    assert [m.name for m in methods] == list(eval_nav.METHOD_ORDER)
+    rows = eval_nav.run_table(methods, ["A"], episodes=2, show_progress=False, max_steps=80)
+    assert [r.method for r in rows] == list(eval_nav.METHOD_ORDER)
+    hybrid = rows[-1]
+    assert hybrid.row is None and "not built" in hybrid.note  # pending, no numbers
+    for r in rows:
+        if r.row is None:
+            continue
+        e = r.row
+        assert e.episodes == 2 and e.layout == "A"
+        assert math.isclose(e.success_pct + e.collision_pct + e.timeout_pct, 100.0)
+        assert e.energy >= 0 and e.smoothness >= 0 and math.isfinite(e.mean_return)
+    table = eval_nav.format_table(rows, methods).splitlines()
+    assert [c.strip() for c in table[0].strip("|").split("|")] == COLUMNS
+    body = [[c.strip() for c in line.strip("|").split("|")] for line in table[2:]]
+    assert all(len(cells) == len(COLUMNS) for cells in body)
+    ours = [cells[1] for cells in body if not cells[1].startswith("*")]
+    assert ours == list(eval_nav.METHOD_ORDER)
+    # the paper's rows sit right under the rows they compare with
+    names = [cells[1] for cells in body]
+    assert names[names.index("SAC differential") + 1] == "*seed 002 SAC (paper)*"
+    assert names[names.index("DWA") + 1] == "*seed 002 DWA (paper)*"
+    assert body[names.index("hybrid onboard")][2] == "pending"
+    averages = eval_nav.format_averages(rows)
+    assert "| hybrid onboard | pending |" in averages
+
+
+def test_every_method_gets_the_same_episodes() -> None:
+    methods = eval_nav.default_methods()
+    rows = eval_nav.run_table([m for m in methods if m.name in ("SAC holonomic", "DWA")], ["B"], episodes=2,
+                              show_progress=False, max_steps=40)
+    assert len({r.starts_digest for r in rows}) == 1 and rows[0].starts_digest
+    # the differential variant's episodes are the holonomic ones (its start yaw aside)
+    starts = [eval_nav.episode_starts(_reset(v)) for v in ("holonomic", "differential")]
+    assert np.array_equal(starts[0], starts[1])
+    assert eval_nav.digest(starts[0]) == rows[0].starts_digest
+    # and another seed gives other episodes: the fingerprint sees them
+    other = NavBatch(evaluation_config("B", "holonomic"), 2, EVAL_SEED + 1)
+    other.reset_all()
+    assert eval_nav.digest(eval_nav.episode_starts(other)) != rows[0].starts_digest
+
+
+def _reset(variant: str) -> NavBatch:
+    batch = NavBatch(evaluation_config("B", variant), 2, EVAL_SEED)  # type: ignore[arg-type]
+    batch.reset_all()
+    return batch
