@@ -97,6 +97,7 @@ class TrackingProbe:
     arrivals: list[Arrival] = field(default_factory=list)
     routes: list[np.ndarray] = field(default_factory=list)
     _held: list[Node] = field(default_factory=list)
+    _route: list[tuple[float, float]] | None = None  # the computer's route that routes[-1] was made from
 
     def attach(self, bench: SilBench) -> None:
         # Estimation runs before navigation at every navigation instant (interfaces/rates.py table order),
@@ -117,8 +118,13 @@ class TrackingProbe:
                 self._arrival(t, node)
         if not computer.accepted_routes:
             return
-        if len(computer.accepted_routes) > len(self.routes):
-            self.routes.append(np.asarray(computer.accepted_routes[-1], dtype=np.float64))
+        latest = computer.accepted_routes[-1]
+        if latest is not self._route:  # a new order, or an update stitched onto the last route (a new list)
+            if len(computer.accepted_routes) > len(self.routes):
+                self.routes.append(np.asarray(latest, dtype=np.float64))
+            else:
+                self.routes[-1] = np.asarray(latest, dtype=np.float64)
+            self._route = latest
         route = self.routes[-1]
         speed = math.hypot(*body.velocity_world)
         if len(route) < 2 or not computer.follower.active or speed < MOVING_M_S:

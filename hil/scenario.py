@@ -10,11 +10,14 @@
         - {serial: agv1, start_node: P1, initial_soc: 0.9}   # initial_soc optional: the pack's charge, 0-1
       tasks:
         - {from: A2, to: C4, release_s: 0, payload_kg: 40}
+        - {from: A4, to: C2, release_s: 5, hazardous: true}   # optional: a hazardous load (its separation)
       pedestrians: {count: 5}          # optional: walkers under the social force model
       can: {bitrate_kbit_s: 1000}      # optional: each AGV's bus, 500 or 1000 kbit/s
       sensors: {scanner_range_noise_m: 0.02}   # optional: overrides of the vehicle file's sensor noise
       faults:                          # optional: see hil/faults.py for the catalogue
         - {at_s: 30, agv: agv1, fault: estop, duration_s: 5}
+      navigation: {mode: policy, weights: nav_sac_holonomic, budget_ms: 100}   # optional: the learned
+                                     # planner (onboard/nav_node.py); weights a name in models/ or a path
     fleet:                             # optional, beside `scenario:`: the fleet manager's settings, read by
       swap_stations:                   # fleet_manager/config.py as in a daemon's file
         - {node: P2, capacity: 1, swap_time_s: 120}
@@ -30,10 +33,12 @@ from hil.faults import FaultSpec, parse_faults
 from interfaces.config_loading import ConfigError, Fields, load_yaml_file
 from interfaces.layout import Layout, load_layout
 from interfaces.vehicle import DEFAULT_VEHICLE_FILE, VehicleSpec, load_vehicle
+from onboard.nav_node import DEFAULT_BUDGET_MS, DEFAULT_HANDOVER_M, NAV_MODES, NavigationConfig
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 LAYOUTS_DIR = PACKAGE_DIR / "layouts"
 SCENARIOS_DIR = PACKAGE_DIR / "scenarios"
+MODELS_DIR = PACKAGE_DIR.parent / "models"  # shipped navigation weights (`agv train nav`)
 DEFAULT_SCENARIO = SCENARIOS_DIR / "default.yaml"
 CAN_BITRATES_KBIT_S = (500, 1000)
 DEFAULT_CAN_BITRATE_BIT_S = 1_000_000  # each AGV's bus is timed (hil/can_bus_model.py) at this bitrate
@@ -41,6 +46,7 @@ DEFAULT_PAYLOAD_KG = 40.0  # a full tote rack
 MAX_PEDESTRIANS = 50
 DEFAULT_INITIAL_SOC = 0.9  # the firmware BMS's default pack
 DEFAULT_FLEET = FleetConfig()
+DEFAULT_NAVIGATION = NavigationConfig()  # the route follower
 
 
 @dataclass(frozen=True)
@@ -56,6 +62,7 @@ class TaskSpec:
     to_node: str
     release_s: float
     payload_kg: float = DEFAULT_PAYLOAD_KG
+    hazardous: bool = False  # its vehicle keeps the fleet's hazard separation while it carries the load
 
 
 @dataclass(frozen=True)
@@ -75,6 +82,7 @@ class Scenario:
     scanner_range_noise_m: float | None = None  # None: the vehicle file's
     faults: tuple[FaultSpec, ...] = ()
     fleet: FleetConfig = DEFAULT_FLEET  # the file's `fleet:` section (defaults when absent)
+    navigation: NavigationConfig = DEFAULT_NAVIGATION  # every AGV's; the route follower when absent
 
 
 def _resolve(value: str, base: Path, library: Path) -> Path:
@@ -102,7 +110,7 @@ def load_scenario(path: Path = DEFAULT_SCENARIO) -> Scenario:
 def scenario_from_fields(f: Fields, path: Path, fleet_fields: Fields | None = None) -> Scenario:
     """The `scenario:` section and the file's `fleet:` section (`fleet_fields`; absent: the defaults)."""
     f.reject_unknown({"name", "layout", "vehicle", "seed", "time_limit_s", "zenoh_latency_ms", "agvs", "tasks",
-                      "pedestrians", "can", "sensors", "faults"})
+                      "pedestrians", "can", "sensors", "faults", "navigation"})
     layout_path = _resolve(f.string("layout"), path.parent, LAYOUTS_DIR)
     if not layout_path.is_file():
         raise f.error("layout", "a layout name in hil/layouts/ or a path to a layout file", str(layout_path))
@@ -133,7 +141,7 @@ def scenario_from_fields(f: Fields, path: Path, fleet_fields: Fields | None = No
 
     tasks: list[TaskSpec] = []
     for t in f.mappings("tasks", default=[]):
-        t.reject_unknown({"from", "to", "release_s", "payload_kg"})
+        t.reject_unknown({"from", "to", "release_s", "payload_kg", "hazardous"})
         src, dst = t.string("from"), t.string("to")
         for key, node in (("from", src), ("to", dst)):
             if node not in layout.nodes:
@@ -141,7 +149,8 @@ def scenario_from_fields(f: Fields, path: Path, fleet_fields: Fields | None = No
         if src == dst:
             raise t.error("to", "a node other than 'from'", dst)
         tasks.append(TaskSpec(src, dst, t.number("release_s", 0.0, min_value=0.0),
-                              t.number("payload_kg", DEFAULT_PAYLOAD_KG, min_value=0.0, max_value=2000.0)))
+                              t.number("payload_kg", DEFAULT_PAYLOAD_KG, min_value=0.0, max_value=2000.0),
+                              t.boolean("hazardous", False)))
 
     time_limit = f.positive("time_limit_s")
     latency_ms = f.number("zenoh_latency_ms", 5.0, min_value=0.001, max_value=1000.0)
@@ -174,8 +183,34 @@ def scenario_from_fields(f: Fields, path: Path, fleet_fields: Fields | None = No
         zenoh_latency_us=round(latency_ms * 1000), agvs=tuple(agvs), tasks=tuple(tasks), text=text,
         pedestrians=crowd.integer("count", 0, min_value=0, max_value=MAX_PEDESTRIANS),
         can_bitrate_bit_s=bitrate_kbit_s * 1000, scanner_range_noise_m=scanner_noise, faults=faults,
-        fleet=fleet,
+        fleet=fleet, navigation=_navigation(f, path),
     )
+
+
+def _navigation(f: Fields, path: Path) -> NavigationConfig:
+    """The optional `navigation:` section. The weights file must exist here; its content (corrupt, wrong shape
+    or variant) is checked where the onboard loads it, at the bench's construction (onboard/nav_node.py)."""
+    if not f.has("navigation"):
+        return DEFAULT_NAVIGATION
+    nav = f.mapping("navigation")
+    nav.reject_unknown({"mode", "weights", "budget_ms", "variant", "handover_m"})
+    mode = nav.string("mode", "follower", choices=NAV_MODES)
+    weights: Path | None = None
+    if nav.has("weights"):
+        value = nav.string("weights")
+        candidate = Path(value)
+        if candidate.suffix:
+            weights = candidate if candidate.is_absolute() else (path.parent / candidate).resolve()
+        else:
+            weights = MODELS_DIR / f"{value}.pt"
+        if not weights.is_file():
+            raise nav.error("weights", f"a weights file name in {MODELS_DIR} or a path to one", str(weights))
+    elif mode == "policy":
+        raise nav.error("weights", "a weights file (a name in models/ or a path) for mode 'policy'")
+    variant = nav.string("variant", choices=("holonomic", "differential")) if nav.has("variant") else None
+    return NavigationConfig(mode=mode, weights=weights, budget_ms=nav.positive("budget_ms", DEFAULT_BUDGET_MS),
+                            variant=variant,
+                            handover_m=nav.number("handover_m", DEFAULT_HANDOVER_M, min_value=0.0, max_value=10.0))
 
 
 def _check_swap_stations(fleet: FleetConfig, f: Fields, layout: Layout, starts: set[str]) -> None:

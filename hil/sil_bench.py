@@ -32,11 +32,13 @@ from fleet_manager.task_store import TaskState, TaskStore
 from hil.fault_injector import FaultInjector
 from hil.lockstep_can import LockstepCanChannel
 from hil.lockstep_transport import LockstepLedger, LockstepTransport, PeerLostError
+from hil.mcap_log import McapRecorder
 from hil.run_log import ReactionMonitor, RunLog
 from hil.scenario import AgvPlacement, Scenario
 from hil.scheduler import LockstepScheduler
 from hil.sim_clock import SimClock
 from interfaces import rates
+from interfaces.transport import Transport
 from interfaces.vda5050 import Topic, topic_key
 from interfaces.zenoh_transport import free_loopback_endpoint, open_session
 from onboard.vehicle_computer import OnboardComputer, OnboardConfig
@@ -63,8 +65,10 @@ class AgvRig:
 
 class SilBench:
     def __init__(self, scenario: Scenario, *, seed: int | None = None, db_path: Path | None = None,
-                 zenoh_listen: tuple[str, ...] = (), compare_estimators: bool = False) -> None:
+                 zenoh_listen: tuple[str, ...] = (), compare_estimators: bool = False,
+                 recorder: McapRecorder | None = None) -> None:
         self.compare_estimators = compare_estimators
+        self.recorder = recorder  # an MCAP log of the run (hil/mcap_log.py): it observes, changes nothing
         self.scenario = scenario
         self.seed = scenario.seed if seed is None else seed
         self.clock = SimClock()
@@ -76,13 +80,15 @@ class SilBench:
         self.db_path = db_path
         self.plant = Plant(scenario.layout, 1.0 / rates.RATES["physics"].rate_hz)
         self.ledger = LockstepLedger(self.clock, latency_us=scenario.zenoh_latency_us)
+        if recorder is not None:
+            recorder.watch_ledger(self.ledger)
         self._sessions: list[zenoh.Session] = []
         self.fleet_endpoint = free_loopback_endpoint()
         fleet_session = self._open([self.fleet_endpoint, *zenoh_listen], [])
         self._fleet_session = fleet_session
         self._fleet_transport = LockstepTransport(fleet_session, self.ledger)
-        self.fleet = FleetManager(scenario.layout, TaskStore(db_path), self._fleet_transport, self.clock,
-                                  scenario.fleet)
+        self.fleet = FleetManager(scenario.layout, TaskStore(db_path), self._recorded(self._fleet_transport, "fleet"),
+                                  self.clock, scenario.fleet)
         self.agvs: list[AgvRig] = []
         self.log = RunLog()
         self.monitor = ReactionMonitor(self.log, self.plant)
@@ -128,20 +134,22 @@ class SilBench:
         channel_name = f"{run_tag}-{serial}"
         channel = LockstepCanChannel.get(channel_name, self.clock.now_s, time_us_source=self.clock.now_us,
                                          bitrate_bit_s=sc.can_bitrate_bit_s)
-        firmware = VehicleFirmware(can.Bus(interface="agv_lockstep", channel=channel_name), body, sc.vehicle, seed,
+        firmware_bus = can.Bus(interface="agv_lockstep", channel=channel_name)
+        firmware = VehicleFirmware(firmware_bus, body, sc.vehicle, seed,
                                    initial_soc=placement.initial_soc, scanner_range_noise_m=sc.scanner_range_noise_m)
         session = self._open([free_loopback_endpoint()], [self.fleet_endpoint])
-        config = OnboardConfig(
-            manufacturer=sc.vehicle.manufacturer, serial_number=serial, map_id=sc.layout.map_id,
-            start_x_m=node.x_m, start_y_m=node.y_m, start_yaw_rad=node.theta_rad, start_node_id=start_node,
-            floor_markers=sc.layout.markers, layout=sc.layout, compare_estimators=self.compare_estimators,
-        )
+        config = onboard_config(sc, placement, self.compare_estimators)
         # The onboard computer's controller sends in FIFO order, as Linux SocketCAN does: its RPDOs go out
         # before the SYNC that latches them, whatever their identifiers.
         onboard_bus = can.Bus(interface="agv_lockstep", channel=channel_name, tx_order="fifo")
+        if self.recorder is not None:
+            self.recorder.tap_can(serial, onboard_bus, firmware_bus)
         computer = OnboardComputer(sc.vehicle, config, onboard_bus,
-                                   LockstepTransport(session, self.ledger), self.clock)
+                                   self._recorded(LockstepTransport(session, self.ledger), serial), self.clock)
         return AgvRig(serial, channel, firmware, computer, session)
+
+    def _recorded(self, transport: LockstepTransport, receiver: str) -> Transport:
+        return transport if self.recorder is None else self.recorder.wrap_transport(transport, receiver)
 
     def _route_probes(self, fleet_bound_only: bool = False) -> list[tuple[zenoh.Session, str]]:
         manufacturer = self.scenario.vehicle.manufacturer
@@ -184,13 +192,18 @@ class SilBench:
         for rig in self.agvs:
             c = rig.computer
             for group in ("fleet_link", "wheel_loop", "estimation", "navigation", "motion"):
-                add(group, f"{rig.serial}.onboard", _runner(c, group))
+                add(group, f"{rig.serial}.onboard",
+                    _runner(c, group) if self.recorder is None else self.recorder.group_runner(rig.serial, c, group))
             add("device_firmware", f"{rig.serial}.firmware", rig.firmware.step)
         for station in self.swap_stations:
             add("device_firmware", f"station.{station.node_id}", self._station_runner(station))
         add("estimation", "bench", lambda t: self.monitor.watch_onboard(self.agvs, t))
         add("physics", "plant", lambda _t: self.plant.step())
         add("physics", "bench", lambda _t: self.monitor.watch_plant())
+        if self.recorder is not None:
+            recorder = self.recorder
+            add("estimation", "bench.mcap", lambda t: recorder.sample_poses(self.agvs, t))
+            add("fleet_manager", "bench.mcap", recorder.poll)
 
     def _station_runner(self, station: SwapStation) -> Callable[[int], None]:
         def run(now_us: int) -> None:
@@ -219,8 +232,8 @@ class SilBench:
         # The old subscriptions must be gone at the vehicles before the new ones count as routed.
         self._wait_for_routes(self._route_probes(fleet_bound_only=True), matched=False, wait_s=2.0)
         self._fleet_transport = LockstepTransport(self._fleet_session, self.ledger)
-        self.fleet = FleetManager(self.scenario.layout, TaskStore(self.db_path), self._fleet_transport, self.clock,
-                                  self.scenario.fleet)
+        self.fleet = FleetManager(self.scenario.layout, TaskStore(self.db_path),
+                                  self._recorded(self._fleet_transport, "fleet"), self.clock, self.scenario.fleet)
         self._wait_for_routes()
         return self.fleet
 
@@ -232,7 +245,7 @@ class SilBench:
             # The task's load appears at its source node, for the vehicle's lift to take.
             source = self.scenario.layout.nodes[spec.from_node]
             self.plant.place_load(source.x_m, source.y_m, spec.payload_kg)
-            self.fleet.submit_task(spec.from_node, spec.to_node)
+            self.fleet.submit_task(spec.from_node, spec.to_node, hazardous=spec.hazardous)
             self._released += 1
 
     def _sample(self, now_us: int) -> None:
@@ -299,32 +312,25 @@ class SilBench:
             errors += e
             yaw_errors += ye
             c = rig.computer
+            onboard = onboard_fields(c)
             per_agv[rig.serial] = {
                 "distance_driven_m": round(rig.firmware.body.distance_m, 3),
                 "position_rmse_m": _rms(e),
                 "position_max_error_m": round(max(e, default=0.0), 4),
                 "can_frames": rig.channel.frames_sent,
                 "can_frames_per_sim_s": round(rig.channel.frames_sent / sim_time_s, 1) if sim_time_s else 0.0,
-                "orders_accepted": c.nav.orders_accepted,
-                "orders_rejected": c.nav.orders_rejected,
-                "nodes_traversed": c.nav.nodes_traversed,
-                "nodes_passed_outside_deviation": c.nav.nodes_passed_outside_deviation,
-                "max_cross_track_m": round(c.nav.max_cross_track_m, 4),
-                "mode": str(c.supervisor.mode),
-                "errors": [e_.error_type for e_ in c.errors()],
+                **{k: onboard[k] for k in _NAVIGATION_FIELDS},
                 "battery_soc_percent": round(rig.firmware.bms.soc * 100.0, 3),
                 "battery_swaps": rig.firmware.bms.swaps,
                 "energy_used_kj": round(rig.firmware.bms.energy_used_j / 1000.0, 3),
                 "payload_kg": round(rig.firmware.body.payload_kg, 3),  # on the lift at the end of the run
-                "deadline_overruns": sum(t.overruns for t in c.timers.values()),
+                "deadline_overruns": onboard["deadline_overruns"],
                 # Starts past their deadline on the groups' own (simulated) clock: 0 in lockstep, and repeatable.
-                "late_periods": sum(t.scheduled_period.late for t in c.timers.values()),
+                "late_periods": onboard["late_periods"],
                 "can_bus": rig.channel.bus_report(),
-                "marker_fixes": {"fused": c.ekf.fused_marker, "gated_out": c.ekf.rejected_marker,
-                                 "refused_by_map_check": c.markers.unknown + c.markers.implausible},
-                "estimator": {"rejected_odometry": c.ekf.rejected_odometry, "rejected_gyro": c.ekf.rejected_gyro,
-                              "slip_events": c.ekf.slip_events, "slip_time_s": round(c.ekf.slip_time_s, 2),
-                              "slip_resets": c.ekf.slip_resets},
+                "marker_fixes": onboard["marker_fixes"],
+                "estimator": onboard["estimator"],
+                **{k: onboard[k] for k in ("navigation_policy",) if k in onboard},
             }
             if rig.shadow:
                 per_agv[rig.serial]["estimators"] = {
@@ -357,6 +363,8 @@ class SilBench:
             "can_frames_per_sim_s_per_agv": round(
                 float(np.mean([a["can_frames_per_sim_s"] for a in per_agv.values()])), 1),
             "fleet": dict(sorted(self.fleet.stats.items())),
+            # Seed 001's overlap ratio over the hazardous carriers' fleet steps (fleet.hazard_steps / _overlaps).
+            "hazard_overlap_ratio": round(self.fleet.hazard_overlap_ratio(), 6),
             "zenoh_foreign_messages_ignored": self.ledger.foreign_messages,
             "swap_stations": {st.node_id: [dataclasses.asdict(r) for r in st.swaps] for st in self.swap_stations},
             "faults": self.injector.report(self.log),
@@ -374,7 +382,10 @@ class SilBench:
             ],
             # Measured on the wall clock: these differ from run to run, everything else repeats.
             "wall_clock_fields": ["wall_time_s", "real_time_factor", "deadline_overruns", "timing",
-                                  "agvs.*.deadline_overruns"],
+                                  "agvs.*.deadline_overruns",
+                                  # its latency is the wall clock's, and a budget miss changes the run
+                                  *(["agvs.*.navigation_policy"]
+                                    if any(r.computer.nav_node is not None for r in self.agvs) else [])],
             "timing": self.timing_breakdown(),
         }
 
@@ -389,7 +400,7 @@ class SilBench:
                 "wall_ms_per_sim_s": round(entry.wall_ns / 1e6 / sim_s, 3),
                 "us_per_call": round(entry.wall_ns / 1e3 / entry.calls, 2) if entry.calls else 0.0,
             }
-        per_agv_onboard = {rig.serial: rig.computer.timing_summary() for rig in self.agvs}
+        per_agv_onboard = {rig.serial: _with_tails(rig.computer) for rig in self.agvs}
         return {"lockstep_nodes": nodes, "onboard_rate_groups": per_agv_onboard,
                 "lockstep_tick_us": self.scheduler.tick_us, "lockstep_steps": self.scheduler.steps}
 
@@ -407,10 +418,72 @@ class SilBench:
             self._tmp.cleanup()
 
 
+def onboard_config(scenario: Scenario, placement: AgvPlacement, compare_estimators: bool = False) -> OnboardConfig:
+    """The onboard computer's commissioning data for one vehicle of a scenario (this bench and the real-time
+    `agv onboard run` build it the same way)."""
+    sc, node = scenario, scenario.layout.nodes[placement.start_node]
+    return OnboardConfig(
+        manufacturer=sc.vehicle.manufacturer, serial_number=placement.serial_number, map_id=sc.layout.map_id,
+        start_x_m=node.x_m, start_y_m=node.y_m, start_yaw_rad=node.theta_rad, start_node_id=placement.start_node,
+        floor_markers=sc.layout.markers, layout=sc.layout, compare_estimators=compare_estimators,
+        navigation=sc.navigation,
+    )
+
+
+_NAVIGATION_FIELDS = ("orders_accepted", "order_updates_accepted", "orders_rejected", "nodes_traversed",
+                      "nodes_passed_outside_deviation", "max_cross_track_m", "mode", "errors")
+
+
+def onboard_fields(c: OnboardComputer) -> dict[str, Any]:
+    """The per-AGV summary fields that come from the onboard computer alone (the SIL summary's `agvs.*`
+    without the plant's and the bus's): the same keys in a real-time onboard process's summary."""
+    return {
+        # New orders and the updates that extend them (VDA 5050 §6.6.2), counted apart; an update that
+        # repeats what the vehicle holds is in neither.
+        "orders_accepted": c.executor.orders_started,
+        "order_updates_accepted": c.executor.updates_accepted,
+        "orders_rejected": c.nav.orders_rejected,
+        "nodes_traversed": c.nav.nodes_traversed,
+        "nodes_passed_outside_deviation": c.nav.nodes_passed_outside_deviation,
+        "max_cross_track_m": round(c.nav.max_cross_track_m, 4),
+        "mode": str(c.supervisor.mode),
+        "errors": [e_.error_type for e_ in c.errors()],
+        "deadline_overruns": sum(t.overruns for t in c.timers.values()),
+        "late_periods": sum(t.scheduled_period.late for t in c.timers.values()),
+        "marker_fixes": {"fused": c.ekf.fused_marker, "gated_out": c.ekf.rejected_marker,
+                         "refused_by_map_check": c.markers.unknown + c.markers.implausible},
+        "estimator": {"rejected_odometry": c.ekf.rejected_odometry, "rejected_gyro": c.ekf.rejected_gyro,
+                      "slip_events": c.ekf.slip_events, "slip_time_s": round(c.ekf.slip_time_s, 2),
+                      "slip_resets": c.ekf.slip_resets},
+        # Only with the learned planner: a follower run's summary is as before.
+        **({} if c.nav_node is None else {"navigation_policy": c.nav_node.summary()}),
+    }
+
+
 def _has_subscriber(publisher: zenoh.Publisher) -> bool:
     # zenoh 1.x returns a MatchingStatus object; its stub says bool.
     status: object = publisher.matching_status
     return bool(getattr(status, "matching", status))
+
+
+TAIL_QUANTILES = (0.0, 10.0, 25.0, 50.0, 75.0, 90.0, 95.0, 99.0, 99.9, 100.0)  # for `agv profile` plots
+
+
+def _with_tails(computer: OnboardComputer) -> dict[str, Any]:
+    """The onboard timing summary plus p99.9 and a few quantiles of each histogram (`agv profile`)."""
+    out = computer.timing_summary()
+    for name, timer in computer.timers.items():
+        entry = out[name]
+        if not timer.count:
+            continue
+        entry["p99_9_us"] = round(timer.execution_ns.percentile(99.9) / 1000.0, 2)
+        entry["quantiles_us"] = {f"{q:g}": round(timer.execution_ns.percentile(q) / 1000.0, 2) for q in TAIL_QUANTILES}
+        for key, stats in (("period_scheduled_clock", timer.scheduled_period),
+                           ("period_wall_clock", timer.wall_period)):
+            entry[key]["error_p99_9_us"] = round(stats.error_ns.percentile(99.9) / 1000.0, 2)
+            entry[key]["error_quantiles_us"] = {f"{q:g}": round(stats.error_ns.percentile(q) / 1000.0, 2)
+                                                for q in TAIL_QUANTILES}
+    return out
 
 
 def _runner(computer: OnboardComputer, group: str) -> Callable[[int], None]:

@@ -35,6 +35,7 @@ from interfaces.vda5050 import (
     Load,
     Node,
     OperatingMode,
+    Order,
     SafetyState,
     State,
     Topic,
@@ -54,6 +55,7 @@ from onboard.kinematics import MecanumKinematics
 from onboard.load_handler import LoadHandler
 from onboard.marker_check import MarkerCheck
 from onboard.motion import TwistProfile
+from onboard.nav_node import NavigationConfig, NavNode
 from onboard.order_executor import OrderExecutor, within_deviation
 from onboard.pid import PidGains, WheelPidBank
 from onboard.protective_field import FieldLatch, FieldState, FieldVerdict, ProtectiveField
@@ -69,6 +71,7 @@ ESTIMATOR_INFO_TYPE = "estimatorHealth"  # state.information: the EKF's gate and
 DRIVING_SPEED_M_S = 0.02  # above this the state reports driving
 WARNING_SPEED_TOLERANCE_M_S = 0.02
 GRAVITY_M_S2 = 9.81
+_WHEEL_LOOP_DT_S = rates.RATES["wheel_loop"].period_us / 1e6
 ROLLING_FF_RAMP_RAD_S = 0.05  # the feed-forward of rolling resistance grows to full over this wheel speed
 SCAN_CHANGES_ABOVE_M_S = 0.05  # a healthy scanner's scans change above this speed (watchdogs)
 # Wheel velocity loop, torque in Nm per rad/s of error. The plant's wheel sees ~0.22 kg m^2 (its own
@@ -100,6 +103,8 @@ class OnboardConfig:
     compare_estimators: bool = False
     # The site's fixed structure (commissioning data): lets the warning field tell a person from a shelf.
     layout: Layout | None = None
+    # Between route nodes: the route follower (default) or the learned planner with its budget (nav_node.py).
+    navigation: NavigationConfig = field(default_factory=NavigationConfig)
 
 
 @dataclass
@@ -129,6 +134,8 @@ class OnboardComputer:
         self.ekf = PlanarEkf(config.ekf, config.start_x_m, config.start_y_m, config.start_yaw_rad)
         self.profile = TwistProfile(spec.limits, rates.RATES["motion"].period_us / 1e6)
         self.follower = RouteFollower(spec.limits, config.follower)
+        # Loaded here so that a missing, corrupt or mis-shaped weights file stops the start, not a cycle.
+        self.nav_node = NavNode(config.navigation, spec) if config.navigation.mode == "policy" else None
         self.battery_swap = BatterySwapMonitor(self.sensors.bms)
         self.executor = OrderExecutor(config.map_id, config.start_node_id, load_device=self.lift,
                                       swap_device=self.battery_swap)
@@ -152,6 +159,10 @@ class OnboardComputer:
         }
         self.nav = NavigationStats()
         self.accepted_routes: list[list[tuple[float, float]]] = []
+        # The orderId and node sequenceIds of accepted_routes[-1]: an update is stitched onto it exactly.
+        self._route_order_id: str | None = None
+        self._route_sequence_ids: list[int] = []
+        self._last_estimation_us: int | None = None  # when `estimation` last ran: its predict's dt
         self._wheel_setpoints = np.zeros(4)
         self._wheel_accel_setpoints = np.zeros(4)
         self._odometry: tuple[float, float, float] | None = None
@@ -180,26 +191,30 @@ class OnboardComputer:
 
     def wheel_loop(self, now_us: int) -> None:
         """On SYNC: PDOs in, supervisor, per-wheel PID, torques out, SYNC."""
+        # Plain floats on this path, not 4-element arrays: numpy's per-call overhead was most of the
+        # loop's arithmetic (onboard cost, issue 4). Each element is computed as the array code did.
+        master = self.master
         self.can.poll(now_us)
-        self.master.step(now_us)
-        measured = self.master.wheel_speeds_rad_s()
-        counts = tuple(d.tpdo1_count for d in self.master.drives.values())
+        master.step(now_us)
+        measured = master.wheel_speed_list_rad_s()
+        counts = tuple([d.tpdo1_count for d in master.drives.values()])
         if counts != self._last_tpdo_counts and all(c > 0 for c in counts):
-            self._odometry = self.kinematics.forward(measured)
+            self._odometry = self.kinematics.forward_speeds(*measured)
             self._last_tpdo_counts = counts
         self.supervisor.update(now_us, self._health(now_us), self.executor.active)
         self._apply_reaction(now_us)
-        dt_s = rates.RATES["wheel_loop"].period_us / 1e6
         # In FAULT too: a controlled stop brakes the wheels along the motion layer's setpoints until the
         # quick stop takes over at standstill.
-        if self.master.operational and not self.master.quick_stop_requested:
-            feedforward = (self.config.wheel_inertia_ff_kg_m2 * self._wheel_accel_setpoints
-                           + self._rolling_feedforward_nm(now_us))
-            torques = self.wheel_pid.update(self._wheel_setpoints, measured, dt_s, feedforward)
+        if master.operational and not master.quick_stop_requested:
+            setpoints = self._wheel_setpoints.tolist()
+            inertia = self.config.wheel_inertia_ff_kg_m2
+            rolling = self._rolling_feedforward_nm(now_us, setpoints)
+            feedforward = [inertia * a + r for a, r in zip(self._wheel_accel_setpoints.tolist(), rolling, strict=True)]
+            torques = self.wheel_pid.update_floats(setpoints, measured, _WHEEL_LOOP_DT_S, feedforward)
         else:
             self.wheel_pid.reset()
-            torques = np.zeros(4)
-        self.master.send_cycle(torques)
+            torques = [0.0, 0.0, 0.0, 0.0]
+        master.send_cycle(torques)
 
     def _apply_reaction(self, now_us: int) -> None:
         """The supervisor's reaction on the drives: a resume that cleared a drive fault enables them again;
@@ -218,7 +233,7 @@ class OnboardComputer:
         w = self._wheel_setpoints
         return float(w[0]), float(w[1]), float(w[2]), float(w[3])
 
-    def _rolling_feedforward_nm(self, now_us: int) -> np.ndarray:
+    def _rolling_feedforward_nm(self, now_us: int, setpoints_rad_s: list[float]) -> list[float]:
         """The rolling resistance each wheel must overcome, c_rr N r in the sense of its setpoint, for the
         nominal chassis plus what the lift's load cell weighs: the integrator need not build it at
         every start (it lagged by 0.2 rad/s at the 99th percentile without this)."""
@@ -226,13 +241,19 @@ class OnboardComputer:
         w = self.spec.wheels
         torque_nm = w.rolling_resistance_coefficient * (self.spec.chassis.mass_kg + payload_kg) * GRAVITY_M_S2 / 4.0 \
             * w.radius_m
-        # A ramp through zero, as the resistance itself: a wheel held at rest is not pushed.
-        return torque_nm * np.clip(self._wheel_setpoints / ROLLING_FF_RAMP_RAD_S, -1.0, 1.0)
+        # A ramp through zero, as the resistance itself: a wheel held at rest is not pushed. (min/max as
+        # np.clip: a NaN setpoint stays NaN.)
+        return [torque_nm * min(max(sp / ROLLING_FF_RAMP_RAD_S, -1.0), 1.0) for sp in setpoints_rad_s]
 
     def estimation(self, now_us: int) -> None:
         """EKF: predict on the accelerometer, then fuse the newest wheel odometry (slip-checked), gyro
         sample and floor-code fix."""
-        dt_s = rates.RATES["estimation"].period_us / 1e6
+        # Predict over the time since the last estimation, not the nominal period: in real time the
+        # periods vary and a late release is skipped (hil/realtime.py), and the accelerometer integral
+        # of the slip test must span the odometry's time. In lockstep it is the period (the same bits).
+        last_us, self._last_estimation_us = self._last_estimation_us, now_us
+        dt_s = (now_us - last_us) / 1e6 if last_us is not None and now_us > last_us \
+            else rates.RATES["estimation"].period_us / 1e6
         imu = self.sensors.imu
         gyro: float | None = None
         if imu.received != self._last_imu_count:
@@ -271,6 +292,7 @@ class OnboardComputer:
         vx, vy, _ = self.ekf.velocity_body
         speed = math.hypot(vx, vy)
         target = (0.0, 0.0, 0.0)
+        policy_drove = False
         if self._pause_action is not None and speed < DRIVING_SPEED_M_S:
             self._pause_action.action_status = ActionStatus.FINISHED  # standing: the pause is in effect
             self._pause_action = None
@@ -296,9 +318,21 @@ class OnboardComputer:
                     limit = edge.max_speed if edge is not None else None
                     target = self.follower.command(x, y, yaw, limit)
                     self.nav.max_cross_track_m = max(self.nav.max_cross_track_m, abs(self.follower.cross_track_error_m))
+                    if self.nav_node is not None:
+                        # The learned planner's twist in place of the follower's; the follower runs on, as its
+                        # fallback and to tell when a node is passed. Supervisor and fields act in motion().
+                        scanner = self.sensors.scanner
+                        scan = scanner.latest_scan if scanner.fresh(now_us) else None
+                        goal, stop = _waypoint(route[0]), _waypoint(route[-1])
+                        target = self.nav_node.command(now_us, None if scan is None else scan.ranges_m, (x, y, yaw),
+                                                       self.ekf.velocity_body, (goal.x_m, goal.y_m),
+                                                       (stop.x_m, stop.y_m), target, limit)
+                        policy_drove = True
         else:
             self._route_key = ()
             self.follower.clear()
+        if self.nav_node is not None and not policy_drove:
+            self.nav_node.reset()
         self.profile.set_target(*target)
 
     def _traverse_reached_nodes(self, x: float, y: float, yaw: float, speed: float, now_us: int) -> None:
@@ -394,13 +428,29 @@ class OnboardComputer:
         for order in inbound.orders:
             if self.executor.receive_order(order, x, y, yaw, now_us):
                 self.nav.orders_accepted += 1
-                self.accepted_routes.append([(n.node_position.x, n.node_position.y)
-                                             for n in order.nodes if n.node_position is not None])
+                self._record_route(order)
             else:
                 self.nav.orders_rejected += 1
         for message in inbound.instant_actions:
             self._instant_actions(message, now_us)
         self._publish(now_us)
+
+    def _record_route(self, order: Order) -> None:
+        """Keep `accepted_routes` as the routes driven: a new orderId starts a route; an update of the current
+        order (same orderId, stitched on its first node, the decision point) replaces the last route from
+        that node's sequenceId on, so every node of the order is in it once, in order. The route is a new
+        list, so an observer holding the previous one keeps what it saw."""
+        points = [(n.node_position.x, n.node_position.y) for n in order.nodes if n.node_position is not None]
+        ids = [n.sequence_id for n in order.nodes if n.node_position is not None]
+        if order.order_id != self._route_order_id or not self.accepted_routes:
+            self.accepted_routes.append(points)
+            self._route_order_id = order.order_id
+            self._route_sequence_ids = ids
+            return
+        first = order.nodes[0].sequence_id
+        keep = sum(1 for s in self._route_sequence_ids if s < first)  # sequenceIds rise along an order
+        self.accepted_routes[-1] = self.accepted_routes[-1][:keep] + points
+        self._route_sequence_ids = self._route_sequence_ids[:keep] + ids
 
     # -- instant actions ------------------------------------------------------------------------------
     def _instant_actions(self, message: InstantActions, now_us: int) -> None:
@@ -514,7 +564,10 @@ class OnboardComputer:
 
     def _information(self) -> list[Information] | None:
         timing = rate_group_information(self.timers.values(), self.clock.now_us(), self._last_state_us)
-        return None if timing is None else [*timing, self._estimator_information()]
+        if timing is None:
+            return None
+        navigation = [] if self.nav_node is None else [self.nav_node.information()]
+        return [*timing, self._estimator_information(), *navigation]
 
     def _estimator_information(self) -> Information:
         """The EKF's gate and slip counters (issue 4: rejected measurements in telemetry)."""
@@ -546,9 +599,10 @@ class OnboardComputer:
         ekf, ex = self.ekf, self.executor
         # The base is done and the horizon waits for its release: the vehicle stands at the decision point.
         awaiting = (ex.order_id, ex.order_update_id) if ex.nodes and ex.next_node() is None else None
+        faults = self.master.stats.faults
         return Health(
             drives_operational=self.master.operational,
-            drive_faults=tuple((f.kind, f.node_id, f.description) for f in self.master.stats.faults),
+            drive_faults=tuple([(f.kind, f.node_id, f.description) for f in faults]) if faults else (),
             imu_fresh=self.sensors.imu.fresh(now_us),
             estop_fresh=estop.fresh(now_us),
             estop_pressed=bool(estop.values.get("pressed", 0)),

@@ -17,7 +17,7 @@ def test_import_contracts_are_kept() -> None:
     assert exe is not None, "import-linter is not installed (it is a dev dependency)"
     result = subprocess.run([exe, "--no-cache"], cwd=ROOT, capture_output=True, text=True, timeout=300, check=False)
     assert result.returncode == 0, result.stdout + result.stderr
-    assert "3 kept, 0 broken" in result.stdout
+    assert "4 kept, 0 broken" in result.stdout
 
 
 def test_onboard_source_names_no_physics_engine() -> None:

@@ -1,13 +1,21 @@
 """`agv`: the one command line of agv-stack.
 
-    agv sil run [SCENARIO] [--seed N] [--out DIR] [--zenoh-listen ENDPOINT]
+    agv sil run [SCENARIO] [--seed N] [--out DIR] [--zenoh-listen ENDPOINT] [--mcap FILE]
+    agv profile RUN [--json FILE] [--plots DIR] [--from-s S]
+    agv profile compare A B [--max-regression 10%] [--min-delta-us N]
+    agv log export FILE.mcap --out DIR
     agv layout render LAYOUT [--out PNG]
     agv fleet serve --config FILE
-    agv fleet submit --from NODE --to NODE [--connect ENDPOINT]
+    agv fleet submit --from NODE --to NODE [--hazardous] [--connect ENDPOINT]
     agv fleet list | status [--connect ENDPOINT]
     agv fleet station [NODE --broken [--reason TEXT] | NODE --repaired] [--connect ENDPOINT]
     agv eval dispatch [--instances N] [--tasks N] [--jobs N]
+    agv eval nav [--episodes N] [--layouts A,B,C,D] [--write]
     agv train dispatch [--episodes N] [--seed S] [--out models/id3qn_dispatch.pt]
+    agv train nav [--config FILE] [--variant holonomic|differential|residual] [--steps N] [--seed S]
+    agv plant serve --scenario FILE --can agv_tcp:127.0.0.1:PORT [--fleet ENDPOINT] [--duration-s S] [--summary F]
+    agv onboard run --can INTERFACE:CHANNEL --zenoh ENDPOINT --agv-id ID [--duration-s S] [--summary FILE]
+    agv zenoh router --listen tcp/127.0.0.1:PORT [--connect ENDPOINT]
 """
 
 from __future__ import annotations
@@ -19,11 +27,13 @@ import logging
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from interfaces.config_loading import ConfigError
 from interfaces.zenoh_transport import check_endpoint
 
 DEFAULT_FLEET_ENDPOINT = "tcp/127.0.0.1:7447"
+DEFAULT_SPIN_US = 200  # hil.realtime.DEFAULT_SPIN_US (not imported here: `agv --help` stays instant)
 
 
 def _endpoint(value: str) -> str:
@@ -47,6 +57,23 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--zenoh-listen", type=_endpoint, action="append", default=[], metavar="ENDPOINT",
                      help="also listen here (tcp/127.0.0.1:PORT) so an observer can join the run's Zenoh traffic")
     run.add_argument("--quiet", action="store_true", help="no progress lines")
+    run.add_argument("--mcap", type=Path, metavar="FILE", help="also record the run as an MCAP log (hil/mcap_log.py)")
+
+    profile = commands.add_parser("profile", help="timing and latency profile of a run, or `compare A B`")
+    profile.add_argument("run", help="an MCAP log, a run folder or a summary JSON; or `compare`")
+    profile.add_argument("others", nargs="*", help="with `compare`: the runs A and B (or profile JSONs)")
+    profile.add_argument("--json", type=Path, metavar="FILE", help="write the profile as JSON")
+    profile.add_argument("--plots", type=Path, metavar="DIR", help="write PNG plots (profile_*.png) here")
+    profile.add_argument("--max-regression", default="10%", help="compare: allowed growth of a tracked metric")
+    profile.add_argument("--min-delta-us", type=float, default=0.0,
+                         help="compare: a growth below this many microseconds never counts (noise floor)")
+    profile.add_argument("--from-s", type=float, default=0.0,
+                         help="leave out rate-group runs before this run time (start-up; MCAP logs only)")
+
+    log = commands.add_parser("log", help="MCAP run logs").add_subparsers(dest="log_command", required=True)
+    export = log.add_parser("export", help="one CSV per channel of an MCAP log")
+    export.add_argument("file", type=Path)
+    export.add_argument("--out", type=Path, required=True, help="folder for the CSV files")
 
     layout = commands.add_parser("layout", help="warehouse layout files").add_subparsers(dest="layout_command",
                                                                                          required=True)
@@ -61,6 +88,8 @@ def build_parser() -> argparse.ArgumentParser:
     submit = fleet.add_parser("submit", help="submit a transport task to a running daemon")
     submit.add_argument("--from", dest="from_node", required=True)
     submit.add_argument("--to", dest="to_node", required=True)
+    submit.add_argument("--hazardous", action="store_true",
+                        help="a hazardous load: its vehicle keeps the fleet's separation from every other")
     for name, text in (("list", "list the daemon's tasks"), ("status", "list the vehicles the daemon sees")):
         fleet.add_parser(name, help=text)
     station = fleet.add_parser("station", help="mark a station or machine (a task node) broken or repaired; "
@@ -73,6 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
     for p in (submit, fleet.choices["list"], fleet.choices["status"], station):
         p.add_argument("--connect", type=_endpoint, default=DEFAULT_FLEET_ENDPOINT, help="the daemon's endpoint")
         p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the daemon's answer")
+    _add_realtime_parsers(commands)
     evaluate = commands.add_parser("eval", help="evaluations that write BENCHMARKS.md").add_subparsers(
         dest="eval_command", required=True)
     dispatch = evaluate.add_parser("dispatch", help="seed 000's Tables 6-7: dispatch strategies on the shop-floor DES")
@@ -83,6 +113,10 @@ def build_parser() -> argparse.ArgumentParser:
     dispatch.add_argument("--no-benchmarks-md", action="store_true", help="do not rewrite BENCHMARKS.md")
     dispatch.add_argument("--id3qn", type=Path, default=Path("models/id3qn_dispatch.pt"),
                           help="ID3QN weights evaluated (its card's evaluation section is rewritten too)")
+    enav = evaluate.add_parser("nav", help="seed 002's Table 3: SAC, DWA, route follower, hybrid on layouts A-D")
+    enav.add_argument("--episodes", type=int, default=100, help="episodes per layout and method (default 100)")
+    enav.add_argument("--layouts", default="A,B,C,D", help="comma-separated layouts (default A,B,C,D)")
+    enav.add_argument("--write", action="store_true", help="write the table into BENCHMARKS.md (section nav-eval)")
     training = commands.add_parser("train", help="train learned components").add_subparsers(
         dest="train_command", required=True)
     tdispatch = training.add_parser("dispatch", help="train the ID3QN dispatcher on the shop-floor DES")
@@ -94,7 +128,99 @@ def build_parser() -> argparse.ArgumentParser:
                            "checkpoints (default 10; the best validated policy is written)")
     tdispatch.add_argument("--checkpoints", type=Path, default=Path("runs/id3qn_dispatch"), help="checkpoint folder")
     tdispatch.add_argument("--figure", type=Path, default=Path("docs/figures/id3qn_learning_curve.png"))
+    tnav = training.add_parser("nav", help="train the SAC local navigation policy (issue 5) on the fast environment")
+    tnav.add_argument("--config", type=Path, help="YAML overriding learning.train_nav.TrainConfig")
+    tnav.add_argument("--variant", choices=("holonomic", "differential", "residual"),
+                      help="action variant (default holonomic; residual: SAC on top of the route follower)")
+    tnav.add_argument("--steps", type=int, help="environment transitions (default: the config's)")
+    tnav.add_argument("--seed", type=int, help="seed (default 0)")
+    tnav.add_argument("--out", type=Path, help="weights (default models/nav_sac_<variant>.pt; card beside it)")
+    tnav.add_argument("--figure", type=Path, help="learning curve (default docs/figures/nav_sac_<variant>_curve.png)")
+    tnav.add_argument("--checkpoints", type=Path, default=Path("runs/nav_sac"), help="checkpoint folder")
+    tnav.add_argument("--no-benchmarks-md", action="store_true", help="do not write the table to BENCHMARKS.md")
     return parser
+
+
+def _add_realtime_parsers(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """`plant serve`, `onboard run`, `zenoh router`: the real-time bench's processes (docs/realtime.md)."""
+    plant = commands.add_parser("plant", help="the plant and device firmware on the wall clock").add_subparsers(
+        dest="plant_command", required=True)
+    pserve = plant.add_parser("serve", help="plant + every AGV's firmware of a scenario, in real time")
+    pserve.add_argument("--scenario", type=Path, help="scenario YAML (default: hil/scenarios/default.yaml)")
+    pserve.add_argument("--can", required=True, metavar="INTERFACE:CHANNEL",
+                        help="agv_tcp:127.0.0.1:PORT (this process hosts the hub; AGV agv1 is bus agv1) or e.g. "
+                        "socketcan:vcan0 (one AGV) / socketcan:vcan_{serial}")
+    pserve.add_argument("--join-hub", action="store_true", help="agv_tcp: connect to a running hub, host none")
+    pserve.add_argument("--fleet", type=_endpoint, metavar="ENDPOINT",
+                        help="submit the scenario's tasks at their release times to the fleet manager here")
+    onboard = commands.add_parser("onboard", help="the vehicle computer").add_subparsers(
+        dest="onboard_command", required=True)
+    orun = onboard.add_parser("run", help="one OnboardComputer on the wall clock (also the HIL entry point)")
+    orun.add_argument("--can", required=True, metavar="INTERFACE:CHANNEL",
+                      help="any python-can interface: agv_tcp:127.0.0.1:PORT, socketcan:can0, pcan:PCAN_USBBUS1, ...")
+    orun.add_argument("--zenoh", type=_endpoint, action="append", required=True, metavar="ENDPOINT",
+                      help="connect here: the fleet manager's or a router's endpoint (repeatable)")
+    orun.add_argument("--zenoh-listen", type=_endpoint, action="append", default=[], metavar="ENDPOINT",
+                      help="also listen here, so an observer can reach this vehicle's session directly")
+    orun.add_argument("--agv-id", required=True, help="the vehicle's serial number in the scenario")
+    orun.add_argument("--zenoh-mode", choices=("peer", "client"), default="peer",
+                      help="client when --zenoh is a router's endpoint (a router does not forward peer to peer)")
+    orun.add_argument("--phase-us", type=int, default=5000, help="release grid offset from the host's whole "
+                      "seconds of CLOCK_MONOTONIC, where the plant's is 0 (default 5000: IMU samples arrive first)")
+    orun.add_argument("--scenario", type=Path, help="commissioning data: layout, vehicle, start node "
+                      "(default: hil/scenarios/default.yaml)")
+    for p in (pserve, orun):
+        p.add_argument("--duration-s", type=float, help="stop after this long (default: until SIGINT/SIGTERM)")
+        p.add_argument("--summary", type=Path, help="write the run summary (JSON) here at the end")
+        p.add_argument("--spin-us", type=int, default=DEFAULT_SPIN_US,
+                       help=f"spin this long before each release (default {DEFAULT_SPIN_US}; bench/realtime_bench.py)")
+        p.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                       help="run under SCHED_FIFO at priority N (1-99, needs CAP_SYS_NICE; default: normal)")
+    zenoh_cmd = commands.add_parser("zenoh", help="Zenoh infrastructure").add_subparsers(
+        dest="zenoh_command", required=True)
+    router = zenoh_cmd.add_parser("router", help="a router-mode Zenoh session (no zenohd needed)")
+    router.add_argument("--listen", type=_endpoint, action="append", required=True, metavar="ENDPOINT")
+    router.add_argument("--connect", type=_endpoint, action="append", default=[], metavar="ENDPOINT",
+                        help="another router (a site's routers joined)")
+
+
+def _realtime(args: argparse.Namespace) -> int:
+    import threading
+
+    from hil.realtime import run_router, set_realtime_priority, stop_on_signals
+    from hil.scenario import DEFAULT_SCENARIO, load_scenario
+
+    if args.command == "zenoh":
+        run_router(args.listen, args.connect, on_ready=lambda: print(f"agv zenoh router: up on {args.listen}",
+                                                                       flush=True))
+        return 0
+    scenario = load_scenario(args.scenario or DEFAULT_SCENARIO)
+    stop = threading.Event()
+    priority = set_realtime_priority(args.rt_priority)
+    server: Any
+    if args.command == "plant":
+        from hil.realtime_plant import PlantServer
+
+        server = PlantServer(scenario, args.can, host_hub=not args.join_hub, fleet_endpoint=args.fleet,
+                             spin_us=args.spin_us, rt_priority=args.rt_priority)
+        where = f"hub {server.hub.address}" if server.hub is not None else args.can
+        print(f"agv plant serve: scenario '{scenario.name}', {len(server.vehicles)} AGV(s), CAN {where}", flush=True)
+    else:
+        from hil.realtime_onboard import OnboardProcess
+
+        server = OnboardProcess(scenario, args.agv_id, args.can, args.zenoh, args.zenoh_listen, spin_us=args.spin_us,
+                                phase_us=args.phase_us, zenoh_mode=args.zenoh_mode)
+        print(f"agv onboard run: {args.agv_id} on {server.can_spec}, Zenoh {args.zenoh}", flush=True)
+    server.priority = priority
+    try:
+        with stop_on_signals(stop):
+            server.run(args.duration_s, stop)
+    finally:
+        summary = server.write_summary(args.summary) if args.summary else server.summary()
+        server.close()
+    print(f"stopped ({summary['ended_by']}) after {summary['wall_time_s']:.1f} s"
+          + (f"; summary {args.summary}" if args.summary else ""), flush=True)
+    return 0
 
 
 def _train_dispatch(args: argparse.Namespace) -> int:
@@ -127,10 +253,56 @@ def _train_dispatch(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_nav(args: argparse.Namespace) -> int:
+    from learning import train_nav
+
+    cfg = train_nav.load_train_config(args.config, variant=args.variant, steps=args.steps, seed=args.seed)
+    out = args.out or Path(f"models/nav_sac_{cfg.variant}.pt")
+    figure = args.figure or Path(f"docs/figures/nav_sac_{cfg.variant}_curve.png")
+    command = f"agv train nav --variant {cfg.variant} --steps {cfg.steps} --seed {cfg.seed}"
+    command += f" --config {args.config}" if args.config else ""
+    result, rows, card = train_nav.run(cfg, out, figure, command, args.checkpoints / f"{cfg.variant}_seed{cfg.seed}")
+    print(train_nav.format_table(rows))
+    if not args.no_benchmarks_md:
+        from tools.benchmarks_md import write_section
+
+        capped = " (stopped by the wall cap)" if result.steps < cfg.steps else ""
+        body = (f"Command: `.venv/bin/{command}` ({result.steps} steps{capped}, {result.updates} updates, wall "
+                f"{result.wall_s:.0f} s); deterministic policy, 100 episodes per layout at 5 pedestrians and 3 peer "
+                f"AGVs, from `{card}`:\n\n{train_nav.format_table(rows)}\n")
+        print(f"updated {write_section(f'nav-sac-{cfg.variant}', f'SAC navigation, {cfg.variant} (fast env)', body)}")
+    print(f"wrote {out}, {card}, {figure}; {result.steps} steps, {result.updates} updates, wall {result.wall_s:.0f} s")
+    return 0
+
+
+def _eval_nav(args: argparse.Namespace) -> int:
+    import time
+
+    import torch
+
+    from learning import eval_nav
+    from tools.benchmarks_md import write_section
+
+    torch.set_num_threads(1)  # the shared machine; the latency is measured on one thread anyway
+    layouts = [x.strip().upper() for x in args.layouts.split(",") if x.strip()]
+    command = f"agv eval nav --episodes {args.episodes} --layouts {','.join(layouts)}"
+    command += " --write" if args.write else ""
+    methods = eval_nav.default_methods()
+    t0 = time.perf_counter()
+    rows = eval_nav.run_table(methods, layouts, args.episodes)
+    wall_s = time.perf_counter() - t0
+    latency = eval_nav.policy_latency()
+    body = eval_nav.format_section(rows, methods, latency, command, wall_s)
+    print(body)
+    if args.write:
+        print(f"updated {write_section('nav-eval', 'Local navigation (seed 002, Table 3)', body)}")
+    return 0
+
+
 def _eval_dispatch(args: argparse.Namespace) -> int:
     import time
 
-    from fleet_manager.dispatch.evaluate import format_tables, run_table, summarize
+    from fleet_manager.dispatch.evaluate import format_tables, format_verdict, run_table, summarize, verdict
     from fleet_manager.dispatch.id3qn import update_card_evaluation
     from tools.benchmarks_md import write_section
 
@@ -142,6 +314,9 @@ def _eval_dispatch(args: argparse.Namespace) -> int:
     wall_s = time.perf_counter() - t0
     rows = summarize(results)
     tables = format_tables(rows)
+    judged = verdict(results)
+    if judged is not None:
+        tables += "\n\n" + format_verdict(judged)
     print(f"\n{tables}\nwall time {wall_s:.1f} s ({args.jobs} job(s))")
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({"command": command, "wall_s": wall_s, "instances": args.instances,
@@ -152,7 +327,7 @@ def _eval_dispatch(args: argparse.Namespace) -> int:
             "Discrete-event model of seed 000's shop floor (`fleet_manager/dispatch/`; docs/decisions.md, 'Dispatch",
             "model of seed 000', for what the paper leaves open: layout, df = 3, initial SoC). Mean and std over the",
             f"{args.instances} instances of {args.tasks} tasks; each strategy runs on the same tasks. ID3QN runs",
-            f"the shipped weights `{args.id3qn}` (card: `{args.id3qn.with_suffix('.md')}`; decision 43), greedy,",
+            f"the shipped weights `{args.id3qn}` (card: `{args.id3qn.with_suffix('.md')}`; decisions 43, 51), greedy,",
             "no training here. The paper's figures come from its Unity twin (A* paths, collision",
             "avoidance, PID motion): compare the ordering of the strategies, not the values.",
             "", tables])
@@ -164,6 +339,7 @@ def _eval_dispatch(args: argparse.Namespace) -> int:
 
 
 def _sil_run(args: argparse.Namespace) -> int:
+    from hil.mcap_log import McapRecorder
     from hil.report import summary_table, write_run_folder
     from hil.scenario import DEFAULT_SCENARIO, load_scenario
     from hil.sil_bench import SilBench
@@ -177,7 +353,11 @@ def _sil_run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     print(f"agv sil run: scenario '{scenario.name}' ({len(scenario.agvs)} AGVs, {len(scenario.tasks)} tasks), "
           f"seed {scenario.seed if args.seed is None else args.seed}, limit {scenario.time_limit_s:.0f} s sim")
-    bench = SilBench(scenario, seed=args.seed, db_path=out / "fleet.sqlite", zenoh_listen=tuple(args.zenoh_listen))
+    recorder = None
+    if args.mcap is not None:
+        recorder = McapRecorder.for_scenario(args.mcap, scenario, args.seed)
+    bench = SilBench(scenario, seed=args.seed, db_path=out / "fleet.sqlite", zenoh_listen=tuple(args.zenoh_listen),
+                     recorder=recorder)
     if args.zenoh_listen:
         print(f"  Zenoh traffic of this run is reachable at {', '.join(args.zenoh_listen)}")
     try:
@@ -187,12 +367,43 @@ def _sil_run(args: argparse.Namespace) -> int:
         bench.run(progress)
         summary = bench.summary()
         written = write_run_folder(bench, summary, out)
+        if recorder is not None:
+            written.append(recorder.close(summary))
     finally:
         bench.close()
+        if recorder is not None:
+            recorder.close()  # a run that failed: what was recorded, without a summary
     print(summary_table(summary))
     print(f"run folder: {out}  ({', '.join(p.name for p in written)})")
     ok = summary["tasks_done"] == summary["tasks_total"] and summary["collisions"] == 0
     return 0 if ok else 1
+
+
+def _profile(args: argparse.Namespace) -> int:
+    from tools.profile import main_compare, main_profile
+
+    if args.run == "compare":
+        if len(args.others) != 2:
+            print("agv profile compare: give two runs, A (the baseline) and B", file=sys.stderr)
+            return 2
+        try:
+            return main_compare(Path(args.others[0]), Path(args.others[1]), args.max_regression, args.min_delta_us,
+                                args.from_s)
+        except ValueError as exc:
+            print(f"agv profile compare: {exc}", file=sys.stderr)
+            return 2
+    if args.others:
+        print("agv profile: one RUN (or `compare A B`)", file=sys.stderr)
+        return 2
+    return main_profile(Path(args.run), args.json, args.plots, args.from_s)
+
+
+def _log_export(args: argparse.Namespace) -> int:
+    from tools.log_export import export_csv
+
+    written = export_csv(args.file, args.out)
+    print(f"agv log export: {len(written)} CSV files in {args.out}")
+    return 0
 
 
 def _layout_render(args: argparse.Namespace) -> int:
@@ -214,7 +425,8 @@ def _fleet(args: argparse.Namespace) -> int:
         daemon.run_daemon(daemon.load_daemon_config(args.config))
         return 0
     if args.fleet_command == "submit":
-        reply = daemon.submit_task_remote(args.connect, args.from_node, args.to_node, timeout_s=args.timeout)
+        reply = daemon.submit_task_remote(args.connect, args.from_node, args.to_node, timeout_s=args.timeout,
+                                          hazardous=args.hazardous)
         print(json.dumps(reply, indent=2))
         return 1 if "error" in reply else 0
     if args.fleet_command == "station":
@@ -243,10 +455,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _sil_run(args)
         if args.command == "layout":
             return _layout_render(args)
+        if args.command == "profile":
+            return _profile(args)
+        if args.command == "log":
+            return _log_export(args)
         if args.command == "eval":
-            return _eval_dispatch(args)
+            return _eval_nav(args) if args.eval_command == "nav" else _eval_dispatch(args)
         if args.command == "train":
-            return _train_dispatch(args)
+            return _train_nav(args) if args.train_command == "nav" else _train_dispatch(args)
+        if args.command in ("plant", "onboard", "zenoh"):
+            return _realtime(args)
         return _fleet(args)
     except ConfigError as exc:
         print(f"agv: {exc}", file=sys.stderr)

@@ -122,13 +122,17 @@ def test_states_carry_rate_group_timing_and_the_estimators_counters(smoke_run: d
 def test_every_message_produced_validates_against_the_official_schemas(smoke_run: dict[str, Any]) -> None:
     captured: list[tuple[str, bytes]] = smoke_run["captured"]
     by_topic: dict[Topic, int] = {}
+    new_orders = 0
     for key, payload in captured:
         _, _, topic = parse_topic_key(key)
         message = json.loads(payload)
         assert validate(topic, message) == [], f"{key}: {validate(topic, message)}"
         by_topic[topic] = by_topic.get(topic, 0) + 1
+        if topic is Topic.ORDER and message["orderUpdateId"] == 0:
+            new_orders += 1
     assert {Topic.ORDER, Topic.STATE, Topic.CONNECTION, Topic.FACTSHEET, Topic.VISUALIZATION} <= by_topic.keys()
-    assert by_topic[Topic.ORDER] == 2
+    assert new_orders == 2  # the rest of the order messages are updates that extend each order's base
+    assert by_topic[Topic.ORDER] > new_orders
 
 
 def test_states_report_order_progress_and_header_ids_count_per_topic(smoke_run: dict[str, Any]) -> None:
