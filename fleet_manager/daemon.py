@@ -185,7 +185,7 @@ def _answer(handle: QueryHandler, key: str, query: zenoh.Query) -> None:
 
 
 @contextmanager
-def _stop_on_signals(stop: threading.Event) -> Iterator[None]:
+def stop_on_signals(stop: threading.Event) -> Iterator[None]:
     """SIGINT and SIGTERM set `stop` (signal handlers can only be set from the main thread)."""
     if threading.current_thread() is not threading.main_thread():
         yield
@@ -269,7 +269,7 @@ def run_daemon(config: DaemonConfig, stop: threading.Event | None = None) -> Non
             config.connect,
             config.rate_hz,
         )
-        with _stop_on_signals(stop):
+        with stop_on_signals(stop):
             _loop(manager, requests, stop, config.rate_hz)
         _log_progress(manager)
     finally:

@@ -902,16 +902,7 @@ class FleetManager:
             if not state.node_states and state.last_node_id == move.release.path[-1]:
                 self._end_move(move, view, None)
                 return
-        reason: str | None = None
-        if move.acknowledged and not ours:
-            reason = f"vehicle dropped it for order {state.order_id!r}"
-        elif view.connection_state in _LOST_LINK or view.has_fatal_error:
-            reason = "vehicle lost"
-        elif now_us - move.started_us > limit_us:
-            reason = "timeout"
-        elif not move.acknowledged and now_us - move.started_us > self.config.order_ack_timeout_s * _US_PER_S \
-                and view.last_state_us is not None and view.last_state_us > move.started_us:
-            reason = "not acknowledged"
+        reason = self._side_order_failure(move.acknowledged, ours, view, state, move.started_us, limit_us, now_us)
         if reason is not None:
             self._end_move(move, view, reason)
 
@@ -1237,20 +1228,25 @@ class FleetManager:
             if not state.node_states and status == ActionStatus.FINISHED:
                 self._end_swap(swap, view, None)
                 return
-        reason: str | None = None
-        if status == ActionStatus.FAILED:
-            reason = "batterySwap FAILED"
-        elif swap.acknowledged and not ours:
-            reason = f"vehicle dropped it for order {state.order_id!r}"
-        elif view.connection_state in _LOST_LINK or view.has_fatal_error:
-            reason = "vehicle lost"
-        elif now_us - swap.started_us > limit_us:
-            reason = "timeout"
-        elif not swap.acknowledged and now_us - swap.started_us > self.config.order_ack_timeout_s * _US_PER_S \
-                and view.last_state_us is not None and view.last_state_us > swap.started_us:
-            reason = "not acknowledged"
+        reason = "batterySwap FAILED" if status == ActionStatus.FAILED else \
+            self._side_order_failure(swap.acknowledged, ours, view, state, swap.started_us, limit_us, now_us)
         if reason is not None:
             self._end_swap(swap, view, reason)
+
+    def _side_order_failure(self, acknowledged: bool, ours: bool, view: VehicleView, state: State, started_us: int,
+                            limit_us: float, now_us: int) -> str | None:
+        """Why an order the manager sends outside the task queue (a move, a battery swap) has failed, or
+        None while it still stands."""
+        if acknowledged and not ours:
+            return f"vehicle dropped it for order {state.order_id!r}"
+        if view.connection_state in _LOST_LINK or view.has_fatal_error:
+            return "vehicle lost"
+        if now_us - started_us > limit_us:
+            return "timeout"
+        if not acknowledged and now_us - started_us > self.config.order_ack_timeout_s * _US_PER_S \
+                and view.last_state_us is not None and view.last_state_us > started_us:
+            return "not acknowledged"
+        return None
 
     def _end_swap(self, swap: _Swap, view: VehicleView | None, failure: str | None) -> None:
         del self._swaps[swap.vehicle]

@@ -19,17 +19,15 @@ import datetime as dt
 import gc
 import logging
 import os
-import signal
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from types import FrameType
 from typing import Any, Literal
 
 import zenoh
 
+from fleet_manager.daemon import stop_on_signals  # one SIGINT/SIGTERM handling for every process
 from interfaces.rates import RateGroup
 from interfaces.zenoh_transport import session_config
 from onboard.timing import GroupTimer, LogHistogram
@@ -253,25 +251,6 @@ def freeze_heap() -> None:
     generations (gc.freeze): a full collection during the run then walks only what the run allocates."""
     gc.collect()
     gc.freeze()
-
-
-@contextmanager
-def stop_on_signals(stop: threading.Event) -> Iterator[None]:
-    """SIGINT and SIGTERM set `stop` (on the main thread only; elsewhere a no-op)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def on_signal(signum: int, _frame: FrameType | None) -> None:
-        log.info("signal %s: stopping", signal.Signals(signum).name)
-        stop.set()
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
 
 
 def open_realtime_session(listen: Sequence[str] = (), connect: Sequence[str] = (), mode: str = "peer",

@@ -187,7 +187,8 @@ def _add_realtime_parsers(commands: argparse._SubParsersAction[argparse.Argument
 def _realtime(args: argparse.Namespace) -> int:
     import threading
 
-    from hil.realtime import run_router, set_realtime_priority, stop_on_signals
+    from fleet_manager.daemon import stop_on_signals
+    from hil.realtime import run_router, set_realtime_priority
     from hil.scenario import DEFAULT_SCENARIO, load_scenario
 
     if args.command == "zenoh":
