@@ -251,10 +251,11 @@ def run_daemon(config: DaemonConfig, stop: threading.Event | None = None) -> Non
     session = open_session(listen=config.listen, connect=config.connect)
     queryables: list[zenoh.Queryable[None]] = []
     manager: FleetManager | None = None
+    transport = ZenohTransport(session)
     try:
         store = TaskStore(config.db_path)
         try:
-            manager = FleetManager(layout, store, ZenohTransport(session), WallClock(), config.fleet)
+            manager = FleetManager(layout, store, transport, WallClock(), config.fleet)
         except BaseException:
             store.close()
             raise
@@ -281,7 +282,7 @@ def run_daemon(config: DaemonConfig, stop: threading.Event | None = None) -> Non
             query.drop()  # type: ignore[no-untyped-call]  # the zenoh stub has no return type
         if manager is not None:
             manager.close()
-        session.close()  # type: ignore[no-untyped-call]  # the zenoh stub has no return type
+        transport.close()  # the orders still queued on its sender thread go out, then the session closes
         log.info("fleet manager stopped")
 
 

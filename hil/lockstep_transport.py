@@ -8,6 +8,11 @@ entry due by T that matches its key expression has arrived. Liveliness tokens go
 ledger. A message that never arrives within `timeout_s` is a lost peer: `PeerLostError` is raised instead
 of waiting forever. Messages from outside the bench (no attachment) are counted and dropped, so an
 observer on `--zenoh-listen` cannot change a run.
+
+The Zenoh put itself goes through the transport's `Sender` thread (interfaces/zenoh_transport.py): the
+ledger entry is appended on the caller's thread at the simulated send time, so what is due when does not
+depend on when the thread gets to the put; a subscription simply waits for the message as it waits for
+any other.
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ import zenoh
 
 from hil.sim_clock import SimClock
 from interfaces.transport import LivelinessEvent, Received
-from interfaces.zenoh_transport import INBOX_CAPACITY
+from interfaces.zenoh_transport import INBOX_CAPACITY, Sender
 
 _ATTACHMENT = struct.Struct("<qII")  # sent_us, publisher id, sequence
 
@@ -72,20 +77,24 @@ class _Matcher:
 
 
 class _LockstepOutlet:
-    def __init__(self, session: zenoh.Session, key: str, ledger: LockstepLedger) -> None:
+    def __init__(self, session: zenoh.Session, key: str, ledger: LockstepLedger, sender: Sender) -> None:
         self._pub = session.declare_publisher(key)
         self._key = key
         self._ledger = ledger
+        self._sender = sender
         self._id = ledger.new_publisher_id()
         self._seq = 0
 
     def put(self, payload: bytes) -> None:
-        self._seq += 1
+        seq = self._seq + 1
         sent_us = self._ledger.clock.now_us()
-        self._ledger.entries.append(_Entry(self._key, sent_us, self._id, self._seq))
+        # Queued first: a message refused by a full queue (SendQueueFullError) is neither sent nor in the ledger.
+        self._sender.submit(self._pub, payload, _ATTACHMENT.pack(sent_us, self._id, seq))
+        self._seq = seq
+        # The ledger now, on the bench's thread: it alone decides what is delivered when.
+        self._ledger.entries.append(_Entry(self._key, sent_us, self._id, seq))
         if self._ledger.captured is not None:
             self._ledger.captured.append((self._key, payload))
-        self._pub.put(payload, attachment=_ATTACHMENT.pack(sent_us, self._id, self._seq))
 
 
 class _LockstepInbox:
@@ -145,14 +154,16 @@ class _LockstepInbox:
 
 
 class _LockstepToken:
-    def __init__(self, session: zenoh.Session, key: str, ledger: LockstepLedger) -> None:
+    def __init__(self, session: zenoh.Session, key: str, ledger: LockstepLedger, sender: Sender) -> None:
         self._token: Any = session.liveliness().declare_token(key)
         self._key = key
         self._ledger = ledger
+        self._sender = sender
         ledger.liveliness.append(_Entry(key, ledger.clock.now_us(), 0, 0, alive=True))
 
     def undeclare(self) -> None:
         self._ledger.liveliness.append(_Entry(self._key, self._ledger.clock.now_us(), 0, 0, alive=False))
+        self._sender.flush()  # the messages sent before the token goes reach Zenoh first, as before the thread
         self._token.undeclare()
 
 
@@ -231,12 +242,13 @@ class LockstepTransport:
                              "at the instant it is sent")
         self.session = session
         self.ledger = ledger
+        self.sender = Sender(str(session.zid()))
         self._outlets: dict[str, _LockstepOutlet] = {}
         self._subscriptions: list[_LockstepInbox | _LockstepLiveliness] = []
 
     def publisher(self, key: str) -> _LockstepOutlet:
         if key not in self._outlets:
-            self._outlets[key] = _LockstepOutlet(self.session, key, self.ledger)
+            self._outlets[key] = _LockstepOutlet(self.session, key, self.ledger, self.sender)
         return self._outlets[key]
 
     def subscribe(self, key_expr: str) -> _LockstepInbox:
@@ -245,7 +257,7 @@ class LockstepTransport:
         return inbox
 
     def declare_token(self, key: str) -> _LockstepToken:
-        return _LockstepToken(self.session, key, self.ledger)
+        return _LockstepToken(self.session, key, self.ledger, self.sender)
 
     def watch_liveliness(self, key_expr: str) -> _LockstepLiveliness:
         watch = _LockstepLiveliness(self.session, key_expr, self.ledger)
@@ -259,4 +271,5 @@ class LockstepTransport:
         self._subscriptions = []
 
     def close(self) -> None:
+        self.sender.close()  # what was put before close() reaches Zenoh
         self.session.close()  # type: ignore[no-untyped-call]  # zenoh's stub leaves close() untyped

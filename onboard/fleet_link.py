@@ -7,6 +7,12 @@ typed messages and validates against the official schemas (the tests prove it, f
 fully populated and for what a SIL run sends; the send path does not validate: it runs in the onboard
 cycle, decision 59); every message received is validated and a malformed one becomes a reason in
 `rejected` instead of an exception.
+
+Sending queues the payload for the transport's sender thread (interfaces/zenoh_transport.py): the Zenoh
+put is off the onboard cycle. When that queue is full (Zenoh has taken nothing for many seconds) the
+message is dropped and counted in `stats.not_sent`, with the transport's error kept in
+`stats.last_send_error`: every message the link sends is superseded by the next of its topic, and the
+fleet notices a silent vehicle by its own timeouts, while the onboard cycle goes on (decision 65).
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ from interfaces.vda5050 import (
     encode,
     topic_key,
 )
+from interfaces.zenoh_transport import SendQueueFullError
 
 
 @dataclass
@@ -43,6 +50,8 @@ class LinkStats:
     sent: dict[str, int] = field(default_factory=dict)
     received: dict[str, int] = field(default_factory=dict)
     rejected: int = 0
+    not_sent: dict[str, int] = field(default_factory=dict)  # refused by a full send queue, per topic
+    last_send_error: str = ""
 
 
 class FleetLink:
@@ -80,7 +89,12 @@ class FleetLink:
 
     def send(self, message: Message) -> None:
         topic = message.TOPIC
-        self._outlets[topic].put(encode(message))
+        try:
+            self._outlets[topic].put(encode(message))
+        except SendQueueFullError as error:
+            self.stats.not_sent[topic] = self.stats.not_sent.get(topic, 0) + 1
+            self.stats.last_send_error = str(error)
+            return
         self.stats.sent[topic] = self.stats.sent.get(topic, 0) + 1
 
     def receive(self) -> Inbound:

@@ -288,3 +288,18 @@ def test_malformed_and_misaddressed_messages_are_rejected_with_reasons(rig: Rig)
     assert rig.link.stats.received == {Topic.ORDER: 5, Topic.INSTANT_ACTIONS: 1}
     order_out.undeclare()  # type: ignore[no-untyped-call]
     actions_out.undeclare()  # type: ignore[no-untyped-call]
+
+
+def test_a_full_send_queue_drops_and_counts_instead_of_stopping_the_cycle(rig: Rig) -> None:
+    transport = ZenohTransport(rig.vehicle_session)
+    link = FleetLink(transport, rig.clock, MANUFACTURER, "mx1-full")
+    transport.sender.capacity = 2
+    with transport.sender.paused():  # Zenoh takes nothing
+        for _ in range(5):
+            link.send(state(link))
+    assert link.stats.sent == {Topic.STATE: 2}
+    assert link.stats.not_sent == {Topic.STATE: 3}
+    assert "2 messages already wait for Zenoh (capacity 2)" in link.stats.last_send_error
+    assert transport.sender.stats.overflows == 3
+    transport.sender.flush()
+    assert transport.sender.stats.sent == 2
