@@ -1,7 +1,7 @@
 """The real-time bench: plant, one onboard computer and the fleet manager as three processes on the wall
 clock (CAN over the agv_tcp hub, Zenoh over plain sessions), and the pacing on its own.
 
-    .venv/bin/python bench/realtime_bench.py [--duration-s 60] [--rt-priority 10] [--write]
+    .venv/bin/python bench/realtime_bench.py [--duration-s 60 | --seconds 60] [--rt-priority 10] [--write]
 
 1. Pacing alone (`--pacing-s` per setting, 0 to skip): a 200 Hz task that burns 300 us, paced by
    hil/realtime.py with spin 0 / 200 / 500 us, side by side: start lateness p50 / p99 / max and CPU.
@@ -33,6 +33,8 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from fleet_manager import daemon
+from hil.mcap_log import McapRecorder
 from hil.realtime import RealtimeScheduler, set_realtime_priority
 from hil.scenario import LAYOUTS_DIR
 from interfaces.rates import RATE_GROUPS
@@ -98,8 +100,10 @@ def _free_port() -> int:
 class StateLatency:
     """Subscribes to the vehicle's state on a session of its own connected to the vehicle's endpoint."""
 
-    def __init__(self, endpoint: str, key: str) -> None:
+    def __init__(self, endpoint: str, key: str, mcap: Path | None = None) -> None:
         self.samples_us: list[float] = []
+        # hil/mcap_log.py: each state as it reaches this observer, for `agv profile` (Zenoh state latency)
+        self.recorder = None if mcap is None else McapRecorder.realtime(mcap, "observer", agvs=["agv1"])
         self.untimestamped = 0
         self._lock = threading.Lock()
         self._session = zenoh.open(session_config(connect=[endpoint]))
@@ -108,6 +112,8 @@ class StateLatency:
     def _on_sample(self, sample: zenoh.Sample) -> None:
         now_s = time.time()
         ts = sample.timestamp
+        if self.recorder is not None:
+            self.recorder.zenoh_sample(str(sample.key_expr), sample.payload.to_bytes(), ts, "observer")
         if ts is None:
             self.untimestamped += 1
             return
@@ -117,9 +123,11 @@ class StateLatency:
     def close(self) -> None:
         self._sub.undeclare()  # type: ignore[no-untyped-call]
         self._session.close()  # type: ignore[no-untyped-call]
+        if self.recorder is not None:
+            self.recorder.close()
 
 
-def _observer(endpoint: str, key: str, rt_priority: int) -> StateLatency:
+def _observer(endpoint: str, key: str, rt_priority: int, mcap: Path | None = None) -> StateLatency:
     """The observer's session opened on a thread at the processes' priority: Zenoh's runtime threads are
     made with this process's first session and inherit it (a fleet manager on its own host is not
     preempted by five other engineers' jobs either)."""
@@ -127,7 +135,7 @@ def _observer(endpoint: str, key: str, rt_priority: int) -> StateLatency:
 
     def open_it() -> None:
         set_realtime_priority(rt_priority)
-        made.append(StateLatency(endpoint, key))
+        made.append(StateLatency(endpoint, key, mcap))
 
     t = threading.Thread(target=open_it)
     t.start()
@@ -135,7 +143,8 @@ def _observer(endpoint: str, key: str, rt_priority: int) -> StateLatency:
     return made[0]
 
 
-def processes(duration_s: float, rt_priority: int, spin_us: int | None, out: Path) -> dict[str, Any]:
+def processes(duration_s: float, rt_priority: int, spin_us: int | None, out: Path,
+              mcap_dir: Path | None = None) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     scenario = out / "scenario.yaml"
     tasks = []
@@ -146,17 +155,22 @@ def processes(duration_s: float, rt_priority: int, spin_us: int | None, out: Pat
     fleet_ep, onboard_ep = free_loopback_endpoint(), free_loopback_endpoint()
     can = f"agv_tcp:127.0.0.1:{_free_port()}"
     fleet_cfg = out / "fleet.yaml"
+    (out / "fleet.sqlite").unlink(missing_ok=True)  # a reused --out folder: the fleet manager starts with no tasks
     fleet_cfg.write_text(json.dumps({"daemon": {
         "layout_path": str(LAYOUTS_DIR / "small_warehouse.yaml"), "db_path": str(out / "fleet.sqlite"),
         "listen": [fleet_ep], "connect": [], "rate_hz": 10.0}}))
     rt = ["--rt-priority", str(rt_priority)] + ([] if spin_us is None else ["--spin-us", str(spin_us)])
+    if mcap_dir is not None:
+        mcap_dir.mkdir(parents=True, exist_ok=True)
+    mcap = {name: [] if mcap_dir is None else ["--mcap", str(mcap_dir / f"{name}.mcap")]
+            for name in ("plant", "onboard")}
     commands = {
         "fleet": ["fleet", "serve", "--config", str(fleet_cfg)],
         "plant": ["plant", "serve", "--scenario", str(scenario), "--can", can, "--fleet", fleet_ep, *rt,
-                  "--summary", str(out / "plant.json")],
+                  "--summary", str(out / "plant.json"), *mcap["plant"]],
         "onboard": ["onboard", "run", "--can", can, "--zenoh", fleet_ep, "--zenoh-listen", onboard_ep, "--agv-id",
                     "agv1", "--scenario", str(scenario), "--duration-s", str(duration_s), *rt,
-                    "--summary", str(out / "onboard.json")],
+                    "--summary", str(out / "onboard.json"), *mcap["onboard"]],
     }
     procs: dict[str, subprocess.Popen[bytes]] = {}
     observer: StateLatency | None = None
@@ -166,9 +180,11 @@ def processes(duration_s: float, rt_priority: int, spin_us: int | None, out: Pat
             procs[name] = subprocess.Popen([str(AGV), *commands[name]], cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
                                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
             time.sleep(1.0)
-        observer = _observer(onboard_ep, topic_key("agv-stack", "agv1", Topic.STATE), rt_priority)
+        observer = _observer(onboard_ep, topic_key("agv-stack", "agv1", Topic.STATE), rt_priority,
+                             None if mcap_dir is None else mcap_dir / "observer.mcap")
         if procs["onboard"].wait(timeout=duration_s + 60) != 0:
             raise RuntimeError(f"onboard run failed: {(out / 'onboard.log').read_text()[-2000:]}")
+        fleet_tasks = daemon.list_tasks_remote(fleet_ep, timeout_s=10.0)  # what the fleet manager saw done
     finally:
         if observer is not None:
             observer.close()
@@ -186,7 +202,9 @@ def processes(duration_s: float, rt_priority: int, spin_us: int | None, out: Pat
             "onboard_cpu_percent": sched["cpu_percent"],
             "plant_cpu_percent": plant["timing"]["realtime_scheduler"]["cpu_percent"],
             "state_latency_us": _pct(observer.samples_us), "state_messages": len(observer.samples_us),
-            "state_untimestamped": observer.untimestamped, "command": commands}
+            "state_untimestamped": observer.untimestamped, "command": commands,
+            "tasks_done": len({t.get("task_id") for t in fleet_tasks if t.get("state") == "DONE"}),
+            "tasks_known": len({t.get("task_id") for t in fleet_tasks})}
 
 
 def _pacing_thread(prio: int, seconds: float, result: list[list[dict[str, Any]]]) -> None:
@@ -199,13 +217,16 @@ def _pacing_thread(prio: int, seconds: float, result: list[list[dict[str, Any]]]
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--duration-s", type=float, default=60.0)
+    parser.add_argument("--duration-s", "--seconds", dest="duration_s", type=float, default=60.0,
+                        help="how long the vehicle runs (s)")
     parser.add_argument("--rt-priority", type=int, default=10,
                         help="SCHED_FIFO priority of plant and onboard (0: normal)")
     parser.add_argument("--spin-us", type=int, help="override the processes' spin (default: theirs)")
     parser.add_argument("--pacing-s", type=float, default=10.0, help="seconds per pacing setting (0: skip)")
     parser.add_argument("--out", type=Path, help="run folder (default: a temporary one)")
     parser.add_argument("--write", action="store_true", help="rewrite BENCHMARKS.md's Real-time bench section")
+    parser.add_argument("--mcap-dir", type=Path, help="record plant.mcap, onboard.mcap and observer.mcap here "
+                        "(then: agv profile DIR/*.mcap; docs/profiling.md)")
     args = parser.parse_args()
     command = " ".join(["bench/realtime_bench.py", *sys.argv[1:]])
     load_before = os.getloadavg()
@@ -219,7 +240,7 @@ def main() -> int:
             t.join()
             pace += result[0]
     with tempfile.TemporaryDirectory(prefix="agv-rt-") as tmp:
-        r = processes(args.duration_s, args.rt_priority, args.spin_us, args.out or Path(tmp))
+        r = processes(args.duration_s, args.rt_priority, args.spin_us, args.out or Path(tmp), args.mcap_dir)
     load_after = os.getloadavg()
     wheel, ws = r["wheel"], r["wheel_sched"]
     p = wheel["period_wall_clock"]
@@ -232,8 +253,13 @@ def main() -> int:
         f"{load_before[0]:.1f} before, {load_after[0]:.1f} after (1 min); priority {r['onboard']['priority']}.",
         "",
         f"Three processes (`agv plant serve`, `agv onboard run`, `agv fleet serve`) for {args.duration_s:g} s, one "
-        f"vehicle driving tasks in small_warehouse: {agv['orders_accepted']} orders, {agv['nodes_traversed']} nodes, "
-        f"{r['plant']['agvs']['agv1']['distance_driven_m']:.1f} m, final mode {agv['mode']}, errors {agv['errors']}. "
+        f"vehicle driving tasks in small_warehouse: {r['tasks_done']} of {r['tasks_known']} tasks done (fleet "
+        "manager), "
+        f"{agv['orders_accepted']} orders, {agv['nodes_traversed']} nodes, "
+        f"{r['plant']['agvs']['agv1']['distance_driven_m']:.1f} m, final mode {agv['mode']}, errors {agv['errors']}, "
+        f"EKF slip {agv['estimator']['slip_time_s']:.1f} s in {agv['estimator']['slip_events']} events; "
+        f"the plant handed {r['plant']['agvs']['agv1'].get('frames_held_to_send_time', 0)} frames over at their send "
+        "time rather than early (hil.realtime.SendTimeGate). "
         f"CPU: onboard {r['onboard_cpu_percent']:.0f} %, plant {r['plant_cpu_percent']:.0f} % of one core.",
         "",
         "| metric | p50 | p99 | max | goal |",

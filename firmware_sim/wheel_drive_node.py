@@ -177,8 +177,10 @@ class WheelDriveNode:
         velocity = 0
         if self._last_sample is not None:
             dt_us = now_us - self._last_sample[0]
-            if dt_us > 0:
-                velocity = round((position - self._last_sample[1]) * 1_000_000 / dt_us)
+            # A second SYNC within one tick (a master catching up on the wall clock) has no time to measure
+            # over: the last measurement stands (0 would tell the master that a turning wheel stands).
+            velocity = (round((position - self._last_sample[1]) * 1_000_000 / dt_us) if dt_us > 0
+                        else self.store[(0x606C, 0)])
         self._last_sample = (now_us, position)
         self.store.set_local(0x6064, 0, position)
         self.store.set_local(0x606C, 0, velocity)

@@ -10,12 +10,23 @@ What a run records (`agv sil run --mcap FILE`; JSON message encoding, `jsonschem
 - `/<agv>/rate_groups` (`agv.RateGroupRun`): one message per onboard rate-group run, its execution time
   (the onboard timer's, wall clock), its CPU time and its wall-clock start;
 - `/vda5050/<agv>/<topic>` (`vda5050.<topic>`, the official schema): every VDA 5050 message published;
-- `/zenoh/received` (`agv.ZenohDelivery`): each delivery of one to a subscriber, publish and receive time.
+- `/zenoh/received` (`agv.ZenohDelivery`): each delivery of one to a subscriber, publish and receive time;
+- `/<agv>/nav_inference` (`agv.PolicyInference`): each inference of the learned navigation policy
+  (onboard/nav_node.py), its wall-clock time (observation and actor together) and whether it met the budget.
 
 Times: log time is nanoseconds since the Unix epoch of the run's own clock. A lockstep run's clock is
 simulated: its time 0 is `SIM_EPOCH_UTC` (2026-01-01T00:00:00Z), as in its VDA 5050 timestamps, so
 Foxglove shows the same instants as the messages. Metadata `agv.run` names the clock and the origin;
 attachment `summary.json` holds the run's summary when the recorder is closed with one.
+
+Real time (`McapRecorder.realtime`: `agv plant serve --mcap`, `agv onboard run --mcap`, the bench's Zenoh
+observer): one file per process, the same channels and schemas, clock "wall". CAN frames and VDA 5050
+messages are stamped with the host's CLOCK_REALTIME (time.time_ns) where the process sends or receives
+them, so that files of one host's processes line up: `agv profile` merges them and takes a frame's
+latency as receive time in one file minus send time in the other. `/<agv>/can` in the plant's file holds
+what the plant saw: `rx` frames (sent by a device) at their send time, `tx` frames (the onboard
+computer's) at their arrival; in the onboard file the reverse. Rate groups are on the onboard process's
+real-time clock (`hil.realtime.RealtimeClock`), mapped to the Unix epoch once when recording begins.
 
 The recorder only observes: it reads the components and wraps the queues and inboxes it taps
 without changing what passes through them, so a recorded run is the same run (a test checks the
@@ -24,9 +35,13 @@ summary with and without recording).
 
 from __future__ import annotations
 
+import datetime as dt
 import json
+import logging
 import math
 import multiprocessing
+import os
+import socket
 import sys
 import time
 from collections import deque
@@ -47,6 +62,8 @@ if TYPE_CHECKING:  # types only: the writer process imports this module and need
     from hil.scenario import Scenario
     from onboard.vehicle_computer import OnboardComputer
 
+log = logging.getLogger(__name__)
+
 SIM_EPOCH_NS = int(SIM_EPOCH_UTC.timestamp()) * 1_000_000_000
 POSE_PERIOD_US = 20_000  # ground truth and estimate at 50 Hz: enough to plot, a tenth of the CAN traffic
 EKF_STATE_NAMES = ("x_m", "y_m", "yaw_rad", "vx_m_s", "vy_m_s", "yaw_rate_rad_s", "gyro_bias_rad_s",
@@ -57,6 +74,8 @@ CAN_SCHEMA = "agv.CanFrame"
 RATE_GROUP_SCHEMA = "agv.RateGroupRun"
 DELIVERY_SCHEMA = "agv.ZenohDelivery"
 COVARIANCE_SCHEMA = "agv.EkfCovarianceDiagonal"
+INFERENCE_SCHEMA = "agv.PolicyInference"
+PROCESSES = ("lockstep", "plant", "onboard", "observer")  # metadata `process`: who wrote the file
 
 _TIME = {"type": "object", "title": "time", "properties": {"sec": {"type": "integer", "minimum": 0},
                                                           "nsec": {"type": "integer", "minimum": 0}}}
@@ -89,7 +108,8 @@ OWN_SCHEMAS: dict[str, dict[str, Any]] = {
     CAN_SCHEMA: {
         "title": CAN_SCHEMA, "description": "One CAN frame as delivered on the AGV's bus", "type": "object",
         "properties": {
-            "t_us": {"type": "integer", "description": "arrival time on the run's clock, us since its start"},
+            "t_us": {"type": "integer", "description": "arrival time (real time: send or receive time, see dir) "
+                     "on the run's clock, us since its origin (metadata time_origin_ns)"},
             "id": {"type": "integer", "description": "arbitration id"},
             "extended": {"type": "boolean"},
             "dlc": {"type": "integer", "minimum": 0, "maximum": 8},
@@ -116,8 +136,21 @@ OWN_SCHEMAS: dict[str, dict[str, Any]] = {
         "properties": {
             "key": {"type": "string"}, "topic": {"type": "string"}, "receiver": {"type": "string"},
             "sent_us": {"type": "integer"}, "received_us": {"type": "integer"}, "latency_us": {"type": "integer"},
+            "sent_from": {"type": "string", "enum": ["ledger", "zenoh_timestamp", "header"],
+                          "description": "where the send time comes from: the lockstep ledger, the sample's Zenoh "
+                          "(HLC) timestamp, or the VDA 5050 header's timestamp (ms resolution)"},
         },
         "required": ["key", "topic", "receiver", "sent_us", "received_us", "latency_us"],
+    },
+    INFERENCE_SCHEMA: {
+        "title": INFERENCE_SCHEMA, "description": "One inference of the learned navigation policy", "type": "object",
+        "properties": {
+            "t_us": {"type": "integer", "description": "the navigation run's time on the group's own clock"},
+            "latency_ns": {"type": "integer", "description": "observation and actor, wall clock (perf_counter_ns)"},
+            "budget_ns": {"type": "integer"},
+            "in_budget": {"type": "boolean", "description": "false: the follower drove this decision instead"},
+        },
+        "required": ["t_us", "latency_ns", "budget_ns", "in_budget"],
     },
     COVARIANCE_SCHEMA: {
         "title": COVARIANCE_SCHEMA, "description": "Diagonal of the onboard EKF's covariance (variances, SI units)",
@@ -192,6 +225,83 @@ class RecordingTransport:
         self._inner.close()
 
 
+class RecordingBus(can.BusABC):
+    """A python-can bus in front of another that records every frame passing through it (real time).
+    Everything else (`bus_report`, `clear_latency`, `fileno`, ...) is the inner bus's."""
+
+    def __init__(self, inner: can.BusABC, recorder: McapRecorder, serial: str, side: str) -> None:
+        # Not BusABC.__init__: it would configure filters and a protocol of its own; the inner bus has them.
+        self._inner = inner
+        self._recorder = recorder
+        self._serial = serial
+        self._sent, self._received = ("tx", "rx") if side == "onboard" else ("rx", "tx")
+        self._is_shutdown = False
+        self.channel_info = f"recording {getattr(inner, 'channel_info', '')}"
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self._recorder.recording:
+            self._recorder.wall_frame(self._serial, msg, self._sent)  # before: the send time, as a hub stamps it
+        self._inner.send(msg, timeout)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        msg = self._inner.recv(timeout)
+        if msg is not None and self._recorder.recording and not msg.is_error_frame:
+            self._recorder.wall_frame(self._serial, msg, self._received)
+        return msg
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return self._inner.recv(timeout), True
+
+    def fileno(self) -> int:
+        fileno: int = self._inner.fileno()
+        return fileno
+
+    def shutdown(self) -> None:
+        if not self._is_shutdown:
+            self._is_shutdown = True
+            self._inner.shutdown()
+
+    def __getattr__(self, name: str) -> Any:
+        if name.startswith("_"):
+            raise AttributeError(name)
+        return getattr(self._inner, name)
+
+
+class _RecordingOutlet:
+    def __init__(self, inner: Outlet, recorder: McapRecorder, key: str) -> None:
+        self._inner = inner
+        self._recorder = recorder
+        self._key = key
+
+    def put(self, payload: bytes) -> None:
+        self._recorder.published(self._key, payload)
+        self._inner.put(payload)
+
+
+class _RealtimePublishing:
+    """A real-time `Transport` that records every publication; the rest passes through."""
+
+    def __init__(self, inner: Transport, recorder: McapRecorder, serial: str) -> None:
+        self._inner = inner
+        self._recorder = recorder
+        self._serial = serial
+
+    def publisher(self, key: str) -> Outlet:
+        return _RecordingOutlet(self._inner.publisher(key), self._recorder, key)
+
+    def subscribe(self, key_expr: str) -> Inbox:
+        return self._inner.subscribe(key_expr)
+
+    def declare_token(self, key: str) -> Token:
+        return self._inner.declare_token(key)
+
+    def watch_liveliness(self, key_expr: str) -> LivelinessWatch:
+        return self._inner.watch_liveliness(key_expr)
+
+    def close(self) -> None:
+        self._inner.close()
+
+
 # Records handed to the writer process, in batches: raw values for the two frequent kinds (formatted
 # there), encoded JSON for the rest.
 _CAN, _GROUP, _JSON, _ATTACH = range(4)
@@ -249,6 +359,14 @@ class _McapSink:
 
 
 def _sink_process(conn: Connection, path: str, origin_ns: int, metadata: dict[str, str]) -> None:
+    # A real-time process under SCHED_FIFO passes it on to this child: the writer must not hold up the
+    # rate groups (it compresses 4 MB chunks), so it goes back to normal scheduling, niced.
+    try:
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.nice(5)
+    except (AttributeError, OSError) as exc:
+        log.debug("MCAP writer: scheduling unchanged: %s", exc)
     sink = _McapSink(path, origin_ns, metadata)
     conn.send("ready")
     while True:
@@ -277,6 +395,9 @@ class McapRecorder:
         self._sent_us: dict[tuple[str, bytes], int] = {}
         self._batch: list[tuple[Any, ...]] = []  # sent to the writer at each poll, as one pickle
         self._taps: list[tuple[str, str, list[can.Message]]] = []  # serial, direction, frames since the poll
+        self._threaded: deque[tuple[Any, ...]] = deque()  # records from other threads (Zenoh callbacks)
+        self._subscribers: list[Any] = []  # Zenoh subscribers of `watch_zenoh`, undeclared at close
+        self.recording = True  # real time: what the wrapped buses see is recorded only while set
         self.messages = 0
         self.closed = False
         meta = {"clock": clock, "time_origin_ns": str(time_origin_ns), "pose_period_us": str(POSE_PERIOD_US),
@@ -305,11 +426,114 @@ class McapRecorder:
             "agvs": ",".join(a.serial_number for a in scenario.agvs),
             "can_bitrate_bit_s": str(scenario.can_bitrate_bit_s), "zenoh_latency_us": str(scenario.zenoh_latency_us)})
 
+    @classmethod
+    def realtime(cls, path: Path, process: str, scenario: Scenario | None = None, agvs: Iterable[str] = (),
+                 clock_start_monotonic_ns: int | None = None) -> McapRecorder:
+        """A recorder for one process of a real-time run. Its origin is the Unix time of the process's
+        real-time clock's zero (`RealtimeClock.start_ns`, CLOCK_MONOTONIC), or of now; CAN frames and VDA
+        5050 messages are stamped with time.time_ns() (one clock for every process of the host)."""
+        if process not in PROCESSES:
+            raise ValueError(f"MCAP process {process!r}: expected one of {PROCESSES}")
+        wall_ns, mono_ns = time.time_ns(), time.monotonic_ns()
+        origin_ns = wall_ns if clock_start_monotonic_ns is None else wall_ns - (mono_ns - clock_start_monotonic_ns)
+        serials = list(agvs) or ([a.serial_number for a in scenario.agvs] if scenario is not None else [])
+        meta = {"process": process, "host": socket.gethostname(), "agvs": ",".join(serials),
+                "time_source": "CLOCK_REALTIME (time.time_ns) for CAN and VDA 5050; rate groups on CLOCK_MONOTONIC"}
+        if scenario is not None:
+            meta |= {"scenario": scenario.name, "can_bitrate_bit_s": str(scenario.can_bitrate_bit_s)}
+        recorder = cls(path, lambda: (time.time_ns() - origin_ns) // 1000, clock="wall", time_origin_ns=origin_ns,
+                       metadata=meta)
+        return recorder
+
+    def wrap_bus(self, serial: str, bus: can.BusABC, side: str) -> can.BusABC:
+        """A bus that records each frame sent and received through it (real time), stamped with the host's
+        wall clock; `side` is "onboard" (sent: `tx`) or "plant" (sent: `rx`, a device's)."""
+        if side not in ("onboard", "plant"):
+            raise ValueError(f"bus side {side!r}: expected 'onboard' or 'plant'")
+        return RecordingBus(bus, self, serial, side)
+
+    def wrap_realtime_transport(self, transport: Transport, serial: str) -> Transport:
+        """A real-time transport that records each VDA 5050 message published (`/vda5050/<agv>/<topic>`, at
+        its send time); received messages are recorded by `watch_zenoh`."""
+        return _RealtimePublishing(transport, self, serial)
+
+    def watch_zenoh(self, session: Any, key_exprs: Iterable[str], receiver: str) -> None:
+        """Subscribe beside the component to `key_exprs` on its Zenoh session and record each sample as it
+        reaches the session: the message (`/vda5050/<agv>/<topic>`) and its delivery (`/zenoh/received`),
+        sent at the sample's Zenoh timestamp where the publisher stamps one, else at its header's (a session
+        with timestamping on stamps an unstamped sample itself as it arrives: that stamp is not a send time)."""
+        own_id = str(session.info.zid())
+        for key in key_exprs:
+            self._subscribers.append(session.declare_subscriber(
+                key, lambda sample: self.zenoh_sample(str(sample.key_expr), sample.payload.to_bytes(),
+                                                      sample.timestamp, receiver, own_id)))
+
+    def zenoh_sample(self, key: str, payload: bytes, timestamp: Any, receiver: str, own_id: str | None = None) -> None:
+        """One received sample (any thread): `timestamp` is the sample's zenoh.Timestamp or None; one made
+        by the receiving session (`own_id`, its zid) is ignored."""
+        received_ns = time.time_ns()
+        if timestamp is not None and own_id is not None and str(timestamp.get_id()) == own_id:
+            timestamp = None
+        if timestamp is not None:
+            sent_ns, sent_from = round(timestamp.get_time().timestamp() * 1e9), "zenoh_timestamp"
+        else:
+            sent_ns, sent_from = _header_ns(payload), "header"
+        serial, topic = _serial_topic(key)
+        add = self._threaded.append
+        add((_JSON, f"/vda5050/{serial}/{topic}", f"vda5050.{topic}", received_ns,
+             sent_ns if sent_ns is not None else received_ns, payload, 0))
+        if sent_ns is None:
+            return  # no send time: the message is kept, its latency is unknown
+        origin = self._origin_ns
+        sent_us, received_us = (sent_ns - origin) // 1000, (received_ns - origin) // 1000
+        add((_JSON, "/zenoh/received", DELIVERY_SCHEMA, received_ns, sent_ns, json.dumps({
+            "key": key, "topic": topic, "receiver": receiver, "sent_us": sent_us, "received_us": received_us,
+            "latency_us": received_us - sent_us, "sent_from": sent_from}).encode(), 0))
+
+    def published(self, key: str, payload: bytes) -> None:
+        """A VDA 5050 message this process published (real time), at its send time."""
+        serial, topic = _serial_topic(key)
+        t_ns = time.time_ns()
+        self._emit((_JSON, f"/vda5050/{serial}/{topic}", f"vda5050.{topic}", t_ns, t_ns, payload, 0))
+
+    def wall_frame(self, serial: str, frame: can.Message, direction: str) -> None:
+        """A frame sent or received now (real time), on the host's wall clock."""
+        self._emit((_CAN, serial, time.time_ns() - self._origin_ns, frame.arbitration_id,
+                    "true" if frame.is_extended_id else "false", frame.dlc, bytes(frame.data), direction))
+
+    def truth_sampler(self, vehicles: Iterable[tuple[str, Any]]) -> Callable[[int], None]:
+        """A task (real-time plant) recording each body's pose every POSE_PERIOD_US of its time."""
+        bodies = list(vehicles)
+        last = [-1]
+
+        def sample(now_us: int) -> None:
+            slot = now_us // POSE_PERIOD_US
+            if slot != last[0]:
+                last[0] = slot
+                t_ns = time.time_ns()
+                for serial, body in bodies:
+                    self._truth(serial, body, t_ns)
+        return sample
+
+    def estimate_sampler(self, serial: str, computer: OnboardComputer) -> Callable[[int], None]:
+        """A task (real-time onboard) recording the EKF's estimate every POSE_PERIOD_US of its clock."""
+        last = [-1]
+
+        def sample(now_us: int) -> None:
+            slot = now_us // POSE_PERIOD_US
+            if slot != last[0]:
+                last[0] = slot
+                self._estimate(serial, computer, time.time_ns(), now_us)
+        return sample
+
     def _emit(self, record: tuple[Any, ...]) -> None:
         self._batch.append(record)
 
     def _flush(self) -> None:
         batch = self._batch
+        threaded = self._threaded
+        while threaded:  # deque.popleft is atomic: a callback appending meanwhile is taken at the next flush
+            batch.append(threaded.popleft())
         for serial, direction, frames in self._taps:
             batch.extend([(_CAN, serial, round(f.timestamp * 1e9), f.arbitration_id,
                            "true" if f.is_extended_id else "false", f.dlc, bytes(f.data), direction) for f in frames])
@@ -357,8 +581,21 @@ class McapRecorder:
         emit = self._batch.append
         perf, cpu = time.perf_counter_ns, time.thread_time_ns
         wall0 = self._wall0_ns
+        nav_node = getattr(computer, "nav_node", None)
+        now = [0]  # the running navigation cycle's time, for the inference hook
+        if group == "navigation" and nav_node is not None:
+            topic, origin = f"/{serial}/nav_inference", self._origin_ns
+            budget_ns = round(nav_node.config.budget_ms * 1e6)
+
+            def inference(latency_ns: int, in_budget: bool) -> None:
+                t_ns = origin + now[0] * 1000
+                emit((_JSON, topic, INFERENCE_SCHEMA, t_ns, t_ns,
+                      (f'{{"t_us":{now[0]},"latency_ns":{latency_ns},"budget_ns":{budget_ns},'
+                       f'"in_budget":{"true" if in_budget else "false"}}}').encode(), 0))
+            nav_node.inference_hook = inference
 
         def run(now_us: int) -> None:
+            now[0] = now_us
             start, cpu0 = perf(), cpu()
             computer.run(group, now_us)
             emit((_GROUP, serial, group, now_us, timer.last_elapsed_ns, cpu() - cpu0, start - wall0))
@@ -370,21 +607,26 @@ class McapRecorder:
         if now_us % POSE_PERIOD_US:
             return
         t_ns = self._origin_ns + now_us * 1000
-        stamp = {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}
         for rig in rigs:
-            body = rig.firmware.body
-            ekf = rig.computer.ekf
-            truth = (float(body.x_m), float(body.y_m), float(body.yaw_rad))
-            self._json(f"/{rig.serial}/ground_truth", "foxglove.PoseInFrame", t_ns, _pose(stamp, "world", *truth))
-            self._json(f"/{rig.serial}/ekf/pose", "foxglove.PoseInFrame", t_ns,
-                       _pose(stamp, "world", ekf.x_m, ekf.y_m, ekf.yaw_rad))
-            variances = ekf.covariance.diagonal()
-            self._json(f"/{rig.serial}/ekf/covariance", COVARIANCE_SCHEMA, t_ns,
-                       {"t_us": now_us, **{n: float(v) for n, v in zip(EKF_STATE_NAMES, variances, strict=True)}})
-            x, y, yaw = truth
-            self._json("/tf", "foxglove.FrameTransform", t_ns, {
-                "timestamp": stamp, "parent_frame_id": "world", "child_frame_id": rig.serial,
-                "translation": {"x": x, "y": y, "z": 0.0}, "rotation": _quaternion(yaw)})
+            self._truth(rig.serial, rig.firmware.body, t_ns)
+            self._estimate(rig.serial, rig.computer, t_ns, now_us)
+
+    def _truth(self, serial: str, body: Any, t_ns: int) -> None:
+        stamp = {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}
+        x, y, yaw = float(body.x_m), float(body.y_m), float(body.yaw_rad)
+        self._json(f"/{serial}/ground_truth", "foxglove.PoseInFrame", t_ns, _pose(stamp, "world", x, y, yaw))
+        self._json("/tf", "foxglove.FrameTransform", t_ns, {
+            "timestamp": stamp, "parent_frame_id": "world", "child_frame_id": serial,
+            "translation": {"x": x, "y": y, "z": 0.0}, "rotation": _quaternion(yaw)})
+
+    def _estimate(self, serial: str, computer: OnboardComputer, t_ns: int, now_us: int) -> None:
+        stamp = {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}
+        ekf = computer.ekf
+        self._json(f"/{serial}/ekf/pose", "foxglove.PoseInFrame", t_ns,
+                   _pose(stamp, "world", ekf.x_m, ekf.y_m, ekf.yaw_rad))
+        variances = ekf.covariance.diagonal()
+        self._json(f"/{serial}/ekf/covariance", COVARIANCE_SCHEMA, t_ns,
+                   {"t_us": now_us, **{n: float(v) for n, v in zip(EKF_STATE_NAMES, variances, strict=True)}})
 
     def poll_vda(self, _now_us: int = 0) -> None:
         """Record the VDA 5050 messages published since the last poll, at their send times."""
@@ -425,6 +667,12 @@ class McapRecorder:
         if self.closed:
             return self.path
         self.closed = True
+        for subscriber in self._subscribers:
+            try:
+                subscriber.undeclare()
+            except Exception as exc:  # a session already closed: nothing left to undeclare
+                log.debug("MCAP recorder: undeclaring a subscriber failed: %s", exc)
+        self._subscribers.clear()
         self.poll_vda()
         if summary is not None:
             t_ns = self._origin_ns + self._now_us() * 1000
@@ -448,6 +696,15 @@ class McapRecorder:
 def _serial_topic(key: str) -> tuple[str, str]:
     parts = key.split("/")  # uagv/v2/<manufacturer>/<serial>/<topic>
     return parts[-2], parts[-1]
+
+
+def _header_ns(payload: bytes) -> int | None:
+    """The VDA 5050 header's timestamp (ms resolution) as Unix ns, None where there is none."""
+    try:
+        stamp = json.loads(payload)["timestamp"]
+        return round(dt.datetime.fromisoformat(stamp).timestamp() * 1e3) * 1_000_000
+    except (ValueError, KeyError, TypeError):
+        return None
 
 
 def _quaternion(yaw_rad: float) -> dict[str, float]:

@@ -25,6 +25,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+import can
 import zenoh
 
 from fleet_manager.daemon import stop_on_signals  # one SIGINT/SIGTERM handling for every process
@@ -39,6 +40,7 @@ PLANT_PHASE_US = 0  # the plant's grid on the host's whole seconds
 ONBOARD_PHASE_US = 5000  # onboard half an IMU period later: each 10 ms IMU sample is in before estimation
 MAX_SLEEP_SLICE_NS = 100_000_000  # the longest single sleep: the slowest group's period
 BEFORE_FIRST_LEAD_NS = 1_000_000  # `before_first` runs this long before the first release
+SINGLE_THREAD_POOLS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")  # set_realtime_priority
 TaskTime = Literal["release", "now"]  # what a task is told the time is: its release instant or the clock
 
 
@@ -77,6 +79,61 @@ class RealtimeClock:
 
     def utc(self) -> dt.datetime:
         return dt.datetime.now(dt.UTC)
+
+
+class SendTimeGate(can.BusABC):
+    """A simulated plant's firmware view of its bus: each frame is handed over at the first firmware tick
+    whose simulated instant is at or after the frame's send time (its timestamp: the sender's on
+    `agv_tcp` with `timestamps="sender"`, the kernel's arrival on SocketCAN), not at whatever tick happens
+    to read it.
+
+    The plant's simulated time is the wall clock's grid, but a plant that ran late catches up by running
+    the missed ticks back to back: without the gate the first of them took every frame queued meanwhile,
+    so two SYNCs 5 ms apart on the wire were latched in one simulated tick. The drive then measured its
+    velocity over no time (reported as 0 while the wheel turned at 2.5 rad/s), the wheel loop answered
+    with full torque, and the wheels slipped and oscillated (docs/decisions.md). With the gate the
+    drives see the onboard's SYNC and RPDO timing as it was sent, as real drives would; frames keep
+    their order. Sending is passed through."""
+
+    def __init__(self, bus: can.BusABC, clock: RealtimeClock | None = None) -> None:
+        self.bus = bus
+        self._held: can.Message | None = None
+        self._due_s = -float("inf")
+        self._start_wall_s = 0.0
+        self.frames_held = 0  # frames that had arrived before their send instant's tick ran (the plant was late)
+        if clock is not None:
+            self.set_clock(clock)
+        super().__init__(channel=getattr(bus, "channel_info", "gated"))
+
+    def set_clock(self, clock: RealtimeClock) -> None:
+        """The clock whose microseconds `advance` is given; its zero in time.time() seconds, the frames'
+        timestamps' clock (one host: the two clocks' offset is taken once)."""
+        self._start_wall_s = time.time() - (time.monotonic_ns() - clock.start_ns) / 1e9
+
+    def advance(self, now_us: int) -> None:
+        """The tick about to run is simulated instant `now_us`: frames sent up to then are due."""
+        self._due_s = self._start_wall_s + now_us / 1e6
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        msg = self._held
+        if msg is None:
+            msg = self.bus.recv(0.0)
+            if msg is None:
+                return None, False
+        if msg.timestamp > self._due_s:
+            if self._held is None:
+                self.frames_held += 1
+            self._held = msg  # and every later frame behind it: order is kept
+            return None, False
+        self._held = None
+        return msg, False
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.bus.send(msg, timeout)
+
+    def shutdown(self) -> None:
+        self.bus.shutdown()
+        super().shutdown()
 
 
 @dataclass
@@ -238,6 +295,13 @@ def set_realtime_priority(priority: int) -> str:
     raised (the run goes on at normal priority)."""
     if priority <= 0:
         return "normal (SCHED_OTHER)"
+    # Threads made from here on inherit SCHED_FIFO. A BLAS or OpenMP pool loaded later (scipy's OpenBLAS)
+    # would get worker threads that busy-wait after each call: at this priority they held a core against
+    # the plant and the CAN hub, whose ticks then slipped by fractions of a millisecond, and that timing
+    # noise set the wheels oscillating at standstill (docs/decisions.md). Control-sized matrices gain
+    # nothing from them: one thread each, as real-time processes are usually configured.
+    for name in SINGLE_THREAD_POOLS:
+        os.environ.setdefault(name, "1")
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except (PermissionError, OSError, AttributeError) as exc:

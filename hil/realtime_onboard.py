@@ -22,6 +22,7 @@ from typing import Any
 import can
 import zenoh
 
+from hil.mcap_log import McapRecorder
 from hil.realtime import (
     DEFAULT_SPIN_US,
     ONBOARD_PHASE_US,
@@ -34,7 +35,8 @@ from hil.realtime_plant import agv_channel, parse_can
 from hil.scenario import Scenario
 from hil.sil_bench import onboard_config, onboard_fields
 from interfaces import rates
-from interfaces.vda5050 import Topic
+from interfaces.transport import Transport
+from interfaces.vda5050 import Topic, topic_key
 from interfaces.vda5050 import messages as vda_messages
 from interfaces.vda5050.validation import validate
 from interfaces.zenoh_transport import ZenohTransport
@@ -61,7 +63,7 @@ class OnboardProcess:
     def __init__(self, scenario: Scenario, agv_id: str, can_spec: str, zenoh_connect: Sequence[str],
                  zenoh_listen: Sequence[str] = (), *, spin_us: int = DEFAULT_SPIN_US,
                  phase_us: int = ONBOARD_PHASE_US, zenoh_mode: str = "peer",
-                 can_wait_s: float = CAN_CONNECT_WAIT_S) -> None:
+                 can_wait_s: float = CAN_CONNECT_WAIT_S, mcap: Path | None = None) -> None:
         placements = {p.serial_number: p for p in scenario.agvs}
         if agv_id not in placements:
             raise ValueError(f"scenario {scenario.name!r} has no AGV {agv_id!r} (it has {', '.join(placements)})")
@@ -71,20 +73,36 @@ class OnboardProcess:
         self.can_spec = f"{interface}:{agv_channel(interface, channel, agv_id)}"
         self.bus = open_bus(interface, agv_channel(interface, channel, agv_id), can_wait_s)
         self.session: zenoh.Session | None = None
+        self.recorder: McapRecorder | None = None
         try:
             self.session = open_realtime_session(listen=zenoh_listen, connect=zenoh_connect, mode=zenoh_mode)
             # Zero (the first release) at least 1 s away: the computer is built meanwhile, on negative time.
             self.clock = RealtimeClock.aligned(phase_us, lead_s=CLOCK_LEAD_S)
+            transport: Transport = ZenohTransport(self.session)
+            if mcap is not None:  # hil/mcap_log.py: frames, estimates, VDA 5050 sent and received, rate groups
+                self.recorder = McapRecorder.realtime(mcap, "onboard", scenario, [agv_id], self.clock.start_ns)
+                self.recorder.recording = False  # from the first release on (_flush_bus)
+                self.bus = self.recorder.wrap_bus(agv_id, self.bus, "onboard")
+                transport = self.recorder.wrap_realtime_transport(transport, agv_id)
             self.computer = OnboardComputer(scenario.vehicle, onboard_config(scenario, placements[agv_id]), self.bus,
-                                            ZenohTransport(self.session), self.clock)
+                                            transport, self.clock)
+            if self.recorder is not None:
+                config = self.computer.config
+                self.recorder.watch_zenoh(self.session, [topic_key(config.manufacturer, agv_id, t)
+                                                         for t in (Topic.ORDER, Topic.INSTANT_ACTIONS)], agv_id)
         except BaseException:
             self.close()
             raise
         self.warm_up_ms = warm_up()
         freeze_heap()
         self.scheduler = RealtimeScheduler(rates.RATE_GROUPS, self.clock, spin_us=spin_us, task_time="now")
+        recorder = self.recorder
         for group in ONBOARD_GROUPS:
-            self.scheduler.add(group.name, f"{agv_id}.onboard", _runner(self.computer, group.name))
+            self.scheduler.add(group.name, f"{agv_id}.onboard", _runner(self.computer, group.name) if recorder is None
+                               else recorder.group_runner(agv_id, self.computer, group.name))
+        if recorder is not None:
+            self.scheduler.add("estimation", "mcap", recorder.estimate_sampler(agv_id, self.computer))
+            self.scheduler.add("fleet_link", "mcap", recorder.poll)
         self.ended_by = "not run"
         self.frames_flushed = 0
         self.priority = "normal (SCHED_OTHER)"  # set by the caller that changed it (set_realtime_priority)
@@ -103,6 +121,8 @@ class OnboardProcess:
         clear = getattr(self.bus, "clear_latency", None)
         if callable(clear):
             clear()  # the flushed frames' ages are the start-up time, not the bus's latency
+        if self.recorder is not None:
+            self.recorder.recording = True  # the flushed frames are start-up, as above
 
     def summary(self) -> dict[str, Any]:
         c = self.computer
@@ -134,6 +154,9 @@ class OnboardProcess:
         return summary
 
     def close(self) -> None:
+        recorder, self.recorder = getattr(self, "recorder", None), None
+        if recorder is not None:
+            recorder.close(self.summary() if hasattr(self, "scheduler") else None)
         computer = getattr(self, "computer", None)
         if computer is not None:
             computer.close()

@@ -31,7 +31,8 @@ from firmware_sim.plant import Plant
 from firmware_sim.swap_station import StationVehicle, SwapStation
 from firmware_sim.vehicle_firmware import VehicleFirmware
 from fleet_manager import daemon
-from hil.realtime import DEFAULT_SPIN_US, PLANT_PHASE_US, RealtimeClock, RealtimeScheduler, freeze_heap
+from hil.mcap_log import McapRecorder
+from hil.realtime import DEFAULT_SPIN_US, PLANT_PHASE_US, RealtimeClock, RealtimeScheduler, SendTimeGate, freeze_heap
 from hil.scenario import Scenario
 from interfaces import rates
 from interfaces.can.tcp_bus import HubProcess, parse_channel
@@ -73,7 +74,8 @@ class _Vehicle:
 
 class PlantServer:
     def __init__(self, scenario: Scenario, can_spec: str, *, host_hub: bool = True, fleet_endpoint: str | None = None,
-                 seed: int | None = None, spin_us: int = DEFAULT_SPIN_US, rt_priority: int = 0) -> None:
+                 seed: int | None = None, spin_us: int = DEFAULT_SPIN_US, rt_priority: int = 0,
+                 mcap: Path | None = None) -> None:
         self.scenario = scenario
         self.seed = scenario.seed if seed is None else seed
         self.interface, channel = parse_can(can_spec)
@@ -86,7 +88,10 @@ class PlantServer:
         self.scheduler = RealtimeScheduler(rates.RATE_GROUPS, spin_us=spin_us, catch_up=True, task_time="release")
         self.plant = Plant(scenario.layout, 1.0 / rates.RATES["physics"].rate_hz)
         self.vehicles: list[_Vehicle] = []
+        self._gates: list[SendTimeGate] = []
         self._submitter: threading.Thread | None = None
+        # hil/mcap_log.py: the frames as the plant sees them (devices' at their send time) and ground truth
+        self.recorder = None if mcap is None else McapRecorder.realtime(mcap, "plant", scenario)
         try:
             seeds = np.random.SeedSequence(self.seed).spawn(len(scenario.agvs))
             for placement, agv_seed in zip(scenario.agvs, seeds, strict=True):
@@ -94,8 +99,13 @@ class PlantServer:
                 body = self.plant.add_agv(placement.serial_number, scenario.vehicle, node.x_m, node.y_m,
                                           node.theta_rad)
                 bus_channel = agv_channel(self.interface, channel, placement.serial_number, len(scenario.agvs))
-                bus = can.Bus(interface=self.interface, channel=bus_channel)
-                firmware = VehicleFirmware(bus, body, scenario.vehicle, agv_seed, initial_soc=placement.initial_soc,
+                # Sender timestamps: the firmware takes each frame at its send instant (SendTimeGate).
+                sender_stamps: dict[str, Any] = {"timestamps": "sender"} if self.interface == "agv_tcp" else {}
+                bus = can.Bus(interface=self.interface, channel=bus_channel, **sender_stamps)
+                if self.recorder is not None:
+                    bus = self.recorder.wrap_bus(placement.serial_number, bus, "plant")
+                self._gates.append(gate := SendTimeGate(bus))
+                firmware = VehicleFirmware(gate, body, scenario.vehicle, agv_seed, initial_soc=placement.initial_soc,
                                            scanner_range_noise_m=scenario.scanner_range_noise_m)
                 self.vehicles.append(_Vehicle(placement.serial_number, firmware, bus))
         except BaseException:
@@ -125,11 +135,15 @@ class PlantServer:
         add = self.scheduler.add
         add("fleet_manager", "plant", self._release_tasks)
         add("fleet_manager", "plant", self._sample)
+        add("device_firmware", "plant", self._advance_gates)  # first: the frames due at this tick
         for v in self.vehicles:
             add("device_firmware", f"{v.serial}.firmware", v.firmware.step)
         for station in self.swap_stations:
             add("device_firmware", f"station.{station.node_id}", self._station_runner(station))
         add("physics", "plant", lambda _t: self.plant.step())
+        if self.recorder is not None:
+            add("physics", "mcap", self.recorder.truth_sampler([(v.serial, v.firmware.body) for v in self.vehicles]))
+            add("fleet_manager", "mcap", self.recorder.poll)
 
     # -- tasks ---------------------------------------------------------------------------------------
     def _release_tasks(self, now_us: int) -> None:
@@ -159,6 +173,10 @@ class PlantServer:
         finally:
             session.close()  # type: ignore[no-untyped-call]  # untyped in zenoh's stub
 
+    def _advance_gates(self, now_us: int) -> None:
+        for gate in self._gates:
+            gate.advance(now_us)
+
     def _station_runner(self, station: SwapStation) -> Callable[[int], None]:
         def run(now_us: int) -> None:
             for swap in station.step(now_us):
@@ -177,6 +195,8 @@ class PlantServer:
         # on the host's whole-second grid; the clock is made now, after the (slow) construction.
         freeze_heap()
         self.scheduler.clock = RealtimeClock.aligned(PLANT_PHASE_US)
+        for gate in self._gates:
+            gate.set_clock(self.scheduler.clock)
         try:
             self.ended_by = self.scheduler.run(duration_s, stop)
         finally:
@@ -190,7 +210,7 @@ class PlantServer:
 
     def summary(self) -> dict[str, Any]:
         per_agv: dict[str, Any] = {}
-        for v in self.vehicles:
+        for v, gate in zip(self.vehicles, self._gates, strict=True):
             fw = v.firmware
             report = getattr(v.bus, "bus_report", None)
             per_agv[v.serial] = {
@@ -203,6 +223,7 @@ class PlantServer:
                                "yaw_rad": round(math.remainder(fw.body.yaw_rad, math.tau), 4)},
                 "can_bus": report() if callable(report) else {"interface": self.interface},
                 "firmware_frames_received": fw.bus.frames_received,
+                "frames_held_to_send_time": gate.frames_held,
                 "drives": {d.node_id: {"state": str(d.sm.state.name), "nmt": str(getattr(d.nmt.state, "name", None)),
                                        "fault_code": int(d.fault_code)} for d in fw.drives},
             }
@@ -225,6 +246,9 @@ class PlantServer:
         return summary
 
     def close(self) -> None:
+        recorder, self.recorder = getattr(self, "recorder", None), None
+        if recorder is not None:
+            recorder.close(self.summary() if hasattr(self, "crowd") else None)
         if self._submitter is not None:
             self._submissions.put(None)
             self._submitter.join(timeout=SUBMIT_TIMEOUT_S)

@@ -28,7 +28,7 @@ from interfaces.can.cia402 import MODE_CYCLIC_SYNC_TORQUE, Controlword, DriveSta
 from onboard.sdo_client import SdoClient
 
 _EMCY = struct.Struct("<HB5s")
-PDO_TIMEOUT_CYCLES = 4  # SYNC periods without a drive's TPDO1 before its wheel speed counts as lost
+PDO_TIMEOUT_CYCLES = 4  # SYNCs sent without a drive's TPDO1 answer before its wheel speed counts as lost
 # What a drive may show while a quick stop is asked for: not yet latched, ramping, or stopped (option code 2).
 _QUICK_STOP_STATES = (DriveState.OPERATION_ENABLED, DriveState.QUICK_STOP_ACTIVE, DriveState.SWITCH_ON_DISABLED)
 
@@ -71,6 +71,7 @@ class DriveStatus:
     velocity_counts_s: int = 0
     tpdo1_us: int | None = None
     tpdo1_count: int = 0
+    tpdo1_after_syncs: int = 0  # SYNCs the master had sent when this TPDO1 arrived (the PDO timeout counts from it)
     rated_torque_nm: float | None = None
     counts_per_rev: int | None = None
     emcy_code: int = 0
@@ -123,6 +124,7 @@ class CanopenMaster:
                 return True
             drive.position_counts, drive.velocity_counts_s = self._tpdo1.unpack(data)
             drive.tpdo1_us = now_us
+            drive.tpdo1_after_syncs = self.stats.syncs_sent
             drive.tpdo1_count += 1
             self.stats.tpdos_received += 1
         elif function == layout.COB_TPDO2_BASE:
@@ -209,8 +211,13 @@ class CanopenMaster:
             self._watch_heartbeats(now_us)  # also in FAULT: which nodes are gone is worth reporting
 
     def _watch_operation(self, now_us: int) -> None:
-        """In operation every drive must stay enabled, NMT operational, and answer each SYNC."""
-        pdo_timeout_us = PDO_TIMEOUT_CYCLES * rates.RATES["wheel_loop"].period_us
+        """In operation every drive must stay enabled, NMT operational, and answer each SYNC.
+
+        The PDO timeout counts the SYNCs sent since a drive's last TPDO1, not the time: a drive answers a
+        SYNC, so a master that was itself held up (a late wheel loop on the wall clock) sent none to answer,
+        and the drive's own SYNC watchdog covers that case. At one SYNC per period (lockstep) the two are
+        the same test."""
+        syncs_sent = self.stats.syncs_sent
         allowed = _QUICK_STOP_STATES if self.quick_stop_requested else (DriveState.OPERATION_ENABLED,)
         for d in self.drives.values():
             if d.drive_state not in allowed:
@@ -221,7 +228,7 @@ class CanopenMaster:
                 self._fault("driveFault", d.node_id,
                             f"drive {d.node_id} ({d.wheel}) reports NMT {d.nmt_state.name} in operation", now_us)
                 return
-            if d.tpdo1_us is not None and now_us - d.tpdo1_us > pdo_timeout_us:
+            if d.tpdo1_us is not None and syncs_sent - d.tpdo1_after_syncs > PDO_TIMEOUT_CYCLES:
                 self._fault("pdoTimeout", d.node_id,
                             f"no TPDO1 from drive {d.node_id} ({d.wheel}) for {(now_us - d.tpdo1_us) // 1000} ms",
                             now_us)

@@ -140,6 +140,8 @@ class NavNode:
         self.last_exception: str | None = None
         self.min_decision_interval_us: int | None = None
         self.latency_ns = LogHistogram()
+        # Told each inference's time and whether it met the budget (an MCAP recorder, hil/mcap_log.py).
+        self.inference_hook: Callable[[int, bool], None] | None = None
 
     @property
     def variant(self) -> str:
@@ -205,6 +207,8 @@ class NavNode:
         elapsed_ns = self._clock_ns() - start_ns
         self.inferences += 1
         self.latency_ns.record(elapsed_ns)
+        if self.inference_hook is not None:
+            self.inference_hook(elapsed_ns, elapsed_ns <= self._budget_ns)
         if elapsed_ns > self._budget_ns:
             self.budget_misses += 1
             return None

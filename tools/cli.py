@@ -1,7 +1,7 @@
 """`agv`: the one command line of agv-stack.
 
     agv sil run [SCENARIO] [--seed N] [--out DIR] [--zenoh-listen ENDPOINT] [--mcap FILE]
-    agv profile RUN [--json FILE] [--plots DIR] [--from-s S]
+    agv profile RUN [RUN.mcap ...] [--json FILE] [--plots DIR] [--plot-prefix P] [--from-s S]
     agv profile compare A B [--max-regression 10%] [--min-delta-us N]
     agv log export FILE.mcap --out DIR
     agv layout render LAYOUT [--out PNG]
@@ -61,9 +61,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     profile = commands.add_parser("profile", help="timing and latency profile of a run, or `compare A B`")
     profile.add_argument("run", help="an MCAP log, a run folder or a summary JSON; or `compare`")
-    profile.add_argument("others", nargs="*", help="with `compare`: the runs A and B (or profile JSONs)")
+    profile.add_argument("others", nargs="*", help="with `compare`: the runs A and B (or profile JSONs); otherwise "
+                         "more MCAP logs of the same run (a real-time run's plant, onboard and observer files)")
     profile.add_argument("--json", type=Path, metavar="FILE", help="write the profile as JSON")
     profile.add_argument("--plots", type=Path, metavar="DIR", help="write PNG plots (profile_*.png) here")
+    profile.add_argument("--plot-prefix", default="profile_", help="file name prefix of the plots (default profile_)")
     profile.add_argument("--max-regression", default="10%", help="compare: allowed growth of a tracked metric")
     profile.add_argument("--min-delta-us", type=float, default=0.0,
                          help="compare: a growth below this many microseconds never counts (noise floor)")
@@ -172,6 +174,8 @@ def _add_realtime_parsers(commands: argparse._SubParsersAction[argparse.Argument
     for p in (pserve, orun):
         p.add_argument("--duration-s", type=float, help="stop after this long (default: until SIGINT/SIGTERM)")
         p.add_argument("--summary", type=Path, help="write the run summary (JSON) here at the end")
+        p.add_argument("--mcap", type=Path, metavar="FILE", help="record this process's view of the run as an MCAP "
+                       "log (hil/mcap_log.py; `agv profile` merges a run's files)")
         p.add_argument("--spin-us", type=int, default=DEFAULT_SPIN_US,
                        help=f"spin this long before each release (default {DEFAULT_SPIN_US}; bench/realtime_bench.py)")
         p.add_argument("--rt-priority", type=int, default=0, metavar="N",
@@ -203,14 +207,14 @@ def _realtime(args: argparse.Namespace) -> int:
         from hil.realtime_plant import PlantServer
 
         server = PlantServer(scenario, args.can, host_hub=not args.join_hub, fleet_endpoint=args.fleet,
-                             spin_us=args.spin_us, rt_priority=args.rt_priority)
+                             spin_us=args.spin_us, rt_priority=args.rt_priority, mcap=args.mcap)
         where = f"hub {server.hub.address}" if server.hub is not None else args.can
         print(f"agv plant serve: scenario '{scenario.name}', {len(server.vehicles)} AGV(s), CAN {where}", flush=True)
     else:
         from hil.realtime_onboard import OnboardProcess
 
         server = OnboardProcess(scenario, args.agv_id, args.can, args.zenoh, args.zenoh_listen, spin_us=args.spin_us,
-                                phase_us=args.phase_us, zenoh_mode=args.zenoh_mode)
+                                phase_us=args.phase_us, zenoh_mode=args.zenoh_mode, mcap=args.mcap)
         print(f"agv onboard run: {args.agv_id} on {server.can_spec}, Zenoh {args.zenoh}", flush=True)
     server.priority = priority
     try:
@@ -393,10 +397,11 @@ def _profile(args: argparse.Namespace) -> int:
         except ValueError as exc:
             print(f"agv profile compare: {exc}", file=sys.stderr)
             return 2
-    if args.others:
-        print("agv profile: one RUN (or `compare A B`)", file=sys.stderr)
+    runs = [Path(args.run), *map(Path, args.others)]
+    if len(runs) > 1 and any(r.suffix != ".mcap" for r in runs):
+        print("agv profile: one RUN, or several MCAP logs of one run (or `compare A B`)", file=sys.stderr)
         return 2
-    return main_profile(Path(args.run), args.json, args.plots, args.from_s)
+    return main_profile(runs, args.json, args.plots, args.from_s, args.plot_prefix)
 
 
 def _log_export(args: argparse.Namespace) -> int:

@@ -15,8 +15,10 @@ frame), dlc (u8, 0..8), identifier (u32), the sender's timestamp (f64, time.time
 dlc data bytes (none for a remote frame): 15 to 23 bytes a frame. A byte stream that breaks this
 (wrong magic, unknown flags, dlc above 8, an identifier too wide) is garbage: its bytes are counted and
 the connection is closed, on either side. Receivers stamp each frame with their own time.time() on
-arrival; the sender's timestamp gives the per-identifier latency (`bus_report`), meaningful where the
-two processes share a clock (one host).
+arrival (or, with `timestamps="sender"`, with the sender's: a simulated plant that runs behind the wall
+clock hands each frame to its firmware at the simulated instant it was sent, `hil.realtime.SendTimeGate`);
+the sender's timestamp gives the per-identifier latency (`bus_report`), meaningful where the two
+processes share a clock (one host).
 """
 
 from __future__ import annotations
@@ -350,8 +352,11 @@ class TcpCanBus(can.BusABC):
 
     def __init__(self, channel: Any, can_filters: Any = None, *, allow_remote: bool = False,
                  connect_timeout_s: float = 2.0, send_timeout_s: float = DEFAULT_SEND_TIMEOUT_S,
-                 **kwargs: Any) -> None:
+                 timestamps: str = "arrival", **kwargs: Any) -> None:
         host, port, name = parse_channel(str(channel))
+        if timestamps not in ("arrival", "sender"):
+            raise can.CanInitializationError(f"agv_tcp timestamps={timestamps!r}: 'arrival' or 'sender'")
+        self._sender_timestamps = timestamps == "sender"
         if not allow_remote and not is_loopback(host):
             raise can.CanInitializationError(
                 f"agv_tcp channel {channel!r}: only loopback hosts unless allow_remote=True (the hub has no "
@@ -425,6 +430,8 @@ class TcpCanBus(can.BusABC):
         if samples is None:
             samples = self._latency_us[key] = deque(maxlen=LATENCY_SAMPLES_PER_ID)
         samples.append((now_s - sent_s) * 1e6)
+        if self._sender_timestamps:
+            msg.timestamp = sent_s
         return msg
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:

@@ -24,6 +24,7 @@ from interfaces.zenoh_transport import free_loopback_endpoint
 REPO = Path(__file__).resolve().parents[2]
 AGV = Path(sys.executable).with_name("agv")
 ONBOARD_S = 11.0
+MIN_DISTANCE_M = 3.0  # in the ~10 s after the order (P1 towards A2 at up to 1 m/s); it faulted after 0.3-0.7 m
 # SCHED_FIFO where allowed (falls back to normal priority with a warning): on a machine shared with other
 # work a normal-priority process is preempted for tens of ms, and a drive faults after 50 ms without SYNC.
 RT = ("--rt-priority", "10")
@@ -98,7 +99,12 @@ def _check_run(tmp: Path, fleet_tasks: list[dict[str, object]], drove: bool = Tr
     # The order came over Zenoh and the vehicle drove along it in the plant.
     assert agv["orders_accepted"] >= 1, logs
     if drove:
-        assert plant["agvs"]["agv1"]["distance_driven_m"] > 0.3, logs
+        # It drove its task, not a few wheel turns before a fault: the wheels held the floor (no oscillation
+        # that the EKF calls slip), so no localization error and no latched fault, and it went metres.
+        assert plant["agvs"]["agv1"]["distance_driven_m"] > MIN_DISTANCE_M, logs
+        assert agv["mode"] != "FAULT", (agv["errors"], logs)
+        assert not [e for e in agv["errors"] if e.startswith("localization")], (agv["errors"], logs)
+        assert agv["estimator"]["slip_time_s"] < 0.1 * ONBOARD_S, agv["estimator"]
     assert any(t["vehicle"] == "agv1" for t in fleet_tasks), fleet_tasks
     # Both ended on SIGTERM / their duration and wrote the summary with onboard/timing.py's figures.
     assert onboard["ended_by"] == "duration" and plant["ended_by"] == "stopped"
