@@ -104,10 +104,14 @@ def profile_mcap(path: Path, from_s: float = 0.0) -> tuple[Profile, dict[str, An
     frames: dict[str, list[tuple[int, int, bytes, str]]] = defaultdict(list)
     deliveries: list[dict[str, Any]] = []
     inferences: dict[str, list[tuple[int, int, int, bool]]] = defaultdict(list)
+    states: dict[str, list[tuple[int, bool]]] = defaultdict(list)  # log ns, an action running
     from_us = round(from_s * 1e6)
-    for topic, _log_ns, _pub_ns, msg in _iter_json(path):
+    log_offset_ns = 0
+    for topic, log_ns, _pub_ns, msg in _iter_json(path):
         parts = topic.strip("/").split("/")
-        if len(parts) == 2 and parts[1] == "nav_inference":
+        if len(parts) == 3 and parts[0] == "vda5050" and parts[2] == "state":
+            states[parts[1]].append((log_ns, _action_running(msg)))
+        elif len(parts) == 2 and parts[1] == "nav_inference":
             if msg["t_us"] >= from_us:
                 inferences[parts[0]].append((msg["t_us"], msg["latency_ns"], msg["budget_ns"], msg["in_budget"]))
         elif len(parts) == 2 and parts[1] == "rate_groups":
@@ -118,6 +122,7 @@ def profile_mcap(path: Path, from_s: float = 0.0) -> tuple[Profile, dict[str, An
             frames[parts[0]].append((msg["t_us"], msg["id"], bytes(msg["data"]), msg["dir"]))
         elif topic == "/zenoh/received":
             deliveries.append(msg)
+            log_offset_ns = log_ns - msg["received_us"] * 1000  # the log's epoch under the lockstep clock
     agvs = [a for a in meta.get("agvs", "").split(",") if a] or sorted(set(runs) | set(frames))
     bitrate = int(meta.get("can_bitrate_bit_s", "1000000"))
     profile: Profile = {"profile_version": PROFILE_VERSION, "source": str(path), "kind": "mcap",
@@ -133,7 +138,8 @@ def profile_mcap(path: Path, from_s: float = 0.0) -> tuple[Profile, dict[str, An
             "zenoh": _zenoh(deliveries, serial),
             "policy_inference": _inference(inferences.get(serial, []), serial, series),
             "end_to_end": _end_to_end(agv_frames, [d for d in deliveries
-                                                   if d["topic"] == "order" and d["receiver"] == serial]),
+                                                   if d["topic"] == "order" and d["receiver"] == serial],
+                                      [((t - log_offset_ns) // 1000, b) for t, b in states.get(serial, [])]),
         }
         if not groups and summary is not None:  # recorded without the rate-group channel: the histograms'
             profile["agvs"][serial]["rate_groups"] = _groups_from_summary(_timing_of(summary, serial))
@@ -207,7 +213,8 @@ def _zenoh(deliveries: list[dict[str, Any]], serial: str) -> dict[str, Any]:
     return out
 
 
-def _end_to_end(frames: list[tuple[int, int, bytes, str]], orders: list[dict[str, Any]]) -> dict[str, Any] | str:
+def _end_to_end(frames: list[tuple[int, int, bytes, str]], orders: list[dict[str, Any]],
+                busy: list[tuple[int, bool]] | None = None) -> dict[str, Any] | str:
     """From an order's arrival at the vehicle to the RPDO1 that starts executing it: the first RPDO1
     after the arrival whose target torque is at least START_TORQUE_PER_MILLE and begins a push (that
     drive's torques keep its sign and size) that turns the wheel in its direction (TPDO1 velocity of
@@ -217,8 +224,10 @@ def _end_to_end(frames: list[tuple[int, int, bytes, str]], orders: list[dict[str
     arrival below AT_REST_COUNTS_S): otherwise the order is an update while driving. Without
     TPDO1 frames: the first RPDO1 torque of START_TORQUE_PER_MILLE after an order that finds every
     drive's last torque below it. Arrival: lockstep, the delivery into the onboard fleet link; real
-    time, the sample reaching the vehicle's Zenoh session (docs/profiling.md). Times in us on one base
-    (`frames` and `received_us`)."""
+    time, the sample reaching the vehicle's Zenoh session (docs/profiling.md). An order that finds the
+    wheels at rest while the vehicle's last state before it shows an action running (`busy`: state time,
+    an action RUNNING or INITIALIZING; a pick the update waits for) is counted as `waited_on_action`,
+    not as a latency. Times in us on one base (`frames`, `received_us` and `busy`)."""
     rpdo = [(t, i - COB_RPDO1_BASE, int.from_bytes(d[2:4], "little", signed=True)) for t, i, d, direction in frames
             if direction == "tx" and i in RPDO1_IDS and len(d) >= 4]
     tpdo = [(t, i - COB_TPDO1_BASE, int.from_bytes(d[4:8], "little", signed=True)) for t, i, d, direction in frames
@@ -226,19 +235,29 @@ def _end_to_end(frames: list[tuple[int, int, bytes, str]], orders: list[dict[str
     if not orders or not rpdo:
         return NOT_RECORDED
     latencies_ms: list[float] = []
-    while_driving = never = 0
+    while_driving = never = on_action = 0
+    busy = sorted(busy or [])
+    busy_times = [t for t, _ in busy]
     for order in sorted(orders, key=lambda d: d["received_us"]):
         arrival = order["received_us"]
         start = _torque_start(rpdo, tpdo, arrival) if tpdo else _first_torque(rpdo, arrival)
+        last_state = bisect.bisect_right(busy_times, arrival) - 1
         if start is None:
             while_driving += 1
+        elif last_state >= 0 and busy[last_state][1]:
+            on_action += 1
         elif start >= 0:
             latencies_ms.append((start - arrival) / 1000.0)
         else:
             never += 1
     stats: dict[str, Any] = _stats(np.array(latencies_ms)) if latencies_ms else {"count": 0}
-    return {**stats, "orders": len(orders), "arrived_while_driving": while_driving, "never_moved": never,
-            "unit": "ms"}
+    return {**stats, "orders": len(orders), "arrived_while_driving": while_driving, "waited_on_action": on_action,
+            "never_moved": never, "unit": "ms"}
+
+
+def _action_running(state: dict[str, Any]) -> bool:
+    """Whether a VDA 5050 state shows an action under way (an order update then waits for it)."""
+    return any(a.get("actionStatus") in ("RUNNING", "INITIALIZING") for a in state.get("actionStates", []))
 
 
 def _torque_start(rpdo: list[tuple[int, int, int]], tpdo: list[tuple[int, int, int]], arrival_us: int) -> int | None:
@@ -299,6 +318,7 @@ def profile_realtime(paths: list[Path], from_s: float = 0.0) -> tuple[Profile, d
     # (process, serial) -> frames (log ns, id, data, dir)
     frames: dict[tuple[str, str], list[tuple[int, int, bytes, str]]] = defaultdict(list)
     deliveries: list[dict[str, Any]] = []
+    states: dict[str, list[tuple[int, bool]]] = defaultdict(list)  # us (Unix), an action running
     serials: list[str] = []
     bitrate = 1_000_000
     for path, (meta, _summary) in metas.items():
@@ -314,6 +334,8 @@ def profile_realtime(paths: list[Path], from_s: float = 0.0) -> tuple[Profile, d
                 inferences[parts[0]].append((msg["t_us"], msg["latency_ns"], msg["budget_ns"], msg["in_budget"]))
             elif len(parts) == 2 and parts[1] == "can" and log_ns >= from_ns:
                 frames[(process, parts[0])].append((log_ns, msg["id"], bytes(msg["data"]), msg["dir"]))
+            elif len(parts) == 3 and parts[0] == "vda5050" and parts[2] == "state" and process == "onboard":
+                states[parts[1]].append((log_ns // 1000, _action_running(msg)))
             elif topic == "/zenoh/received" and log_ns >= from_ns:
                 # On one time base for all files: received at the log time (Unix us), sent latency_us earlier.
                 deliveries.append({**msg, "received_us": log_ns // 1000})
@@ -339,7 +361,8 @@ def profile_realtime(paths: list[Path], from_s: float = 0.0) -> tuple[Profile, d
             "zenoh": _zenoh(deliveries, serial),
             "policy_inference": _inference(inferences.get(serial, []), serial, series),
             "end_to_end": _end_to_end(rx_frames, [d for d in deliveries
-                                                  if d["topic"] == "order" and d["receiver"] == serial])
+                                                  if d["topic"] == "order" and d["receiver"] == serial],
+                                      states.get(serial, []))
             if onboard else NOT_RECORDED,
         }
     return profile, series
@@ -622,7 +645,8 @@ def format_table(profile: Profile) -> str:
             lines.append("  end-to-end (order arrived -> first RPDO1 torque that turns its wheel): "
                          f"{e2e['count']} orders, "
                          f"p50 {e2e['p50']:.2f} / max {e2e['max']:.2f} ms "
-                         f"({e2e['arrived_while_driving']} of {e2e['orders']} arrived while driving)")
+                         f"({e2e['arrived_while_driving']} of {e2e['orders']} arrived while driving, "
+                         f"{e2e.get('waited_on_action', 0)} waited for a running action)")
         else:
             lines.append(f"  end-to-end latency: {e2e if isinstance(e2e, str) else 'no order found the wheels idle'}")
     return "\n".join(lines)

@@ -188,8 +188,25 @@ def test_end_to_end_runs_from_the_order_to_the_first_torque_that_turns_its_wheel
     # An order to a vehicle that then never moves has no end-to-end figure, and is counted as such.
     standing = [f for f in frames if f[0] < 200_000]
     assert _end_to_end(standing, orders[:1]) == {"count": 0, "orders": 1, "arrived_while_driving": 0,
-                                                 "never_moved": 1, "unit": "ms"}
+                                                 "waited_on_action": 0, "never_moved": 1, "unit": "ms"}
     assert _end_to_end(sorted(frames), []) == NOT_RECORDED
+
+
+def test_an_order_that_waits_for_a_running_action_is_not_a_latency() -> None:
+    # Standing at a pick node: the update arrives while the pick runs, the wheels turn once it is done.
+    frames: list[tuple[int, int, bytes, str]] = []
+    for k in range(300):
+        t = k * 5000
+        for node in range(1, 5):
+            frames.append(_rpdo(t, node, 60 if t >= 1_200_000 else 0))
+            frames.append(_tpdo(t + 400, node, 4000 if t >= 1_250_000 else 0))
+    orders = [{"received_us": 150_000}]
+    picking = [(100_000, True), (1_190_000, False)]  # the last state before the order shows the pick
+    e2e = _end_to_end(sorted(frames), orders, picking)
+    assert isinstance(e2e, dict) and e2e["count"] == 0 and e2e["waited_on_action"] == 1
+    # The same order with the pick already done is a latency, from the order to the push at 1.2 s.
+    done = _end_to_end(sorted(frames), orders, [(100_000, False)])
+    assert isinstance(done, dict) and done["count"] == 1 and done["p50"] == 1050.0 and done["waited_on_action"] == 0
 
 
 # -- real-time CAN latency: receipts matched to sends --------------------------------------------------
