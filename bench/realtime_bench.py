@@ -144,14 +144,16 @@ def _observer(endpoint: str, key: str, rt_priority: int, mcap: Path | None = Non
 
 
 def processes(duration_s: float, rt_priority: int, spin_us: int | None, out: Path,
-              mcap_dir: Path | None = None) -> dict[str, Any]:
+              mcap_dir: Path | None = None, weights: str | None = None) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     scenario = out / "scenario.yaml"
     tasks = []
     for i in range(max(1, int(duration_s // 30) + 1)):
         a, b = TASK_PAIRS[i % len(TASK_PAIRS)]
         tasks.append(f"    - {{from: {a}, to: {b}, release_s: {1 + 30 * i}}}")
-    scenario.write_text(SCENARIO + "\n".join(tasks) + "\n")
+    # With weights, the navigation node drives between route nodes (its inference timed on the wall clock).
+    navigation = "" if weights is None else f"  navigation: {{mode: policy, weights: {weights}, budget_ms: 100}}\n"
+    scenario.write_text(SCENARIO + "\n".join(tasks) + "\n" + navigation)
     fleet_ep, onboard_ep = free_loopback_endpoint(), free_loopback_endpoint()
     can = f"agv_tcp:127.0.0.1:{_free_port()}"
     fleet_cfg = out / "fleet.yaml"
@@ -225,6 +227,8 @@ def main() -> int:
     parser.add_argument("--pacing-s", type=float, default=10.0, help="seconds per pacing setting (0: skip)")
     parser.add_argument("--out", type=Path, help="run folder (default: a temporary one)")
     parser.add_argument("--write", action="store_true", help="rewrite BENCHMARKS.md's Real-time bench section")
+    parser.add_argument("--navigation-weights", metavar="NAME", help="drive with the navigation node and these "
+                        "weights (a name in models/, e.g. nav_sac_residual): policy inference on the wall clock")
     parser.add_argument("--mcap-dir", type=Path, help="record plant.mcap, onboard.mcap and observer.mcap here "
                         "(then: agv profile DIR/*.mcap; docs/profiling.md)")
     args = parser.parse_args()
@@ -240,7 +244,8 @@ def main() -> int:
             t.join()
             pace += result[0]
     with tempfile.TemporaryDirectory(prefix="agv-rt-") as tmp:
-        r = processes(args.duration_s, args.rt_priority, args.spin_us, args.out or Path(tmp), args.mcap_dir)
+        r = processes(args.duration_s, args.rt_priority, args.spin_us, args.out or Path(tmp), args.mcap_dir,
+                      args.navigation_weights)
     load_after = os.getloadavg()
     wheel, ws = r["wheel"], r["wheel_sched"]
     p = wheel["period_wall_clock"]
@@ -275,6 +280,18 @@ def main() -> int:
         f"Wheel loop: {wheel['count']} runs, {wheel['overruns']} overruns of the 2.5 ms deadline "
         f"({overrun_pct:.3f} %, goal < 0.1 %), {p['late']} late periods, {ws['skipped_releases']} skipped releases.",
     ]
+    nav = agv.get("navigation_policy")
+    if isinstance(nav, dict) and nav.get("inferences"):
+        nl = nav["latency_us"]
+        lines[-3:-3] = [f"| policy inference, observation + forward pass (us), {nav['inferences']} calls, "
+                        f"{Path(str(nav['weights'])).stem} | {nl['p50']:.0f} | {nl['p99']:.0f} | {nl['max']:.0f} | "
+                        "p99 < 2000 |"]
+        lines.append(f"Navigation node: {nav['budget_misses']} budget misses ({nav['budget_ms']:g} ms), "
+                     f"{nav['exceptions']} exceptions, {nav['fallbacks']} fallbacks to the follower.")
+    elif args.navigation_weights is None:
+        lines.append("Policy inference: not in this run (the route follower drives; --navigation-weights NAME).")
+    else:
+        lines.append(f"Policy inference: the navigation node made no inference ({nav!r}).")
     if pace:
         lines += ["", f"Pacing alone (hil/realtime.py): a 200 Hz task burning {BURN_US} us, {args.pacing_s:g} s per "
                   "row, side by side:", "",
