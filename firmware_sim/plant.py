@@ -180,6 +180,34 @@ class AgvBody:
         self.model.set_mass(total, self.yaw_inertia_kg_m2)
 
 
+class KinematicVehicle:
+    """A peer AGV without a drive model (navigation episodes, hil/nav_episode.py): a box of the vehicle's
+    chassis moved by position, like a pedestrian. The ego AGV's contacts with it are collision events, the
+    scanner sees it, and the crowd keeps clear of it as of any AGV (it has the crowd's `Vehicle` face)."""
+
+    def __init__(self, plant: Plant, name: str, spec: VehicleSpec, x_m: float, y_m: float, yaw_rad: float) -> None:
+        self.plant = plant
+        self.name = name
+        self.spec = spec
+        c = spec.chassis
+        shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[c.length_m / 2, c.width_m / 2, c.height_m / 2],
+                                        physicsClientId=plant.client)
+        self._z_m = c.height_m / 2 + 1e-4
+        self.body_id = int(pb.createMultiBody(0.0, shape, basePosition=[x_m, y_m, self._z_m],
+                                              baseOrientation=pb.getQuaternionFromEuler([0.0, 0.0, yaw_rad]),
+                                              physicsClientId=plant.client))
+        self.x_m, self.y_m, self.yaw_rad = x_m, y_m, yaw_rad
+        self.velocity_world: tuple[float, float] = (0.0, 0.0)
+
+    def move_to(self, x_m: float, y_m: float, yaw_rad: float, dt_s: float) -> None:
+        """Put the box at a new pose, reached over dt_s (its velocity for the crowd and the contacts)."""
+        self.velocity_world = ((x_m - self.x_m) / dt_s, (y_m - self.y_m) / dt_s) if dt_s > 0 else (0.0, 0.0)
+        self.x_m, self.y_m, self.yaw_rad = x_m, y_m, yaw_rad
+        pb.resetBasePositionAndOrientation(self.body_id, [x_m, y_m, self._z_m],
+                                           pb.getQuaternionFromEuler([0.0, 0.0, yaw_rad]),
+                                           physicsClientId=self.plant.client)
+
+
 class Plant:
     def __init__(self, layout: Layout, physics_dt_s: float) -> None:
         self.layout = layout
@@ -212,6 +240,7 @@ class Plant:
         self.crowd: Crowd | None = None
         self._pedestrian_bodies: dict[int, Pedestrian] = {}
         self._crowd_every_steps = 1
+        self.peers: dict[int, KinematicVehicle] = {}  # body id -> peer AGV moved by position
 
     def add_friction_zone(self, zone: FrictionZone) -> None:
         """Lay a patch on the floor (e.g. a spill injected during a run); it lies over the earlier ones."""
@@ -261,6 +290,16 @@ class Plant:
         self.names[agv.body_id] = name
         return agv
 
+    def add_kinematic_vehicle(self, name: str, spec: VehicleSpec, x_m: float, y_m: float,
+                              yaw_rad: float) -> KinematicVehicle:
+        """A peer AGV the caller moves by position (`KinematicVehicle.move_to`), e.g. a patrolling peer."""
+        if name in self.agvs or name in self.names.values():
+            raise ValueError(f"a body named {name!r} is already in the plant")
+        peer = KinematicVehicle(self, name, spec, x_m, y_m, yaw_rad)
+        self.peers[peer.body_id] = peer
+        self.names[peer.body_id] = name
+        return peer
+
     def add_pedestrians(self, crowd: Crowd) -> None:
         """Puts a crowd's pedestrians in the world as upright cylinders the plant moves every
         `crowd.params.step_period_s` (a whole number of physics steps); add the AGVs first, so that nobody
@@ -283,7 +322,7 @@ class Plant:
             self._pedestrian_bodies[body] = ped
 
     def _step_crowd(self, crowd: Crowd) -> None:
-        crowd.step(self._crowd_every_steps * self.dt_s, tuple(self.agvs.values()))
+        crowd.step(self._crowd_every_steps * self.dt_s, (*self.agvs.values(), *self.peers.values()))
         z_m, cid = crowd.params.height_m / 2, self.client
         for body, ped in self._pedestrian_bodies.items():
             x, y = ped.position_m
@@ -319,8 +358,10 @@ class Plant:
                 # The impact speed: velocities before the step whose contact solver stopped the bodies
                 # (a pedestrian's: before the crowd stopped it at the AGV).
                 v_self = agv.velocity_before_step_world
+                peer = self.peers.get(other)
                 v_other = (other_agv.velocity_before_step_world if other_agv is not None else
-                           pedestrian.approach_velocity_m_s if pedestrian is not None else (0.0, 0.0))
+                           pedestrian.approach_velocity_m_s if pedestrian is not None else
+                           peer.velocity_world if peer is not None else (0.0, 0.0))
                 rel = math.hypot(v_self[0] - v_other[0], v_self[1] - v_other[1])
                 # A contact between two AGVs is one event, recorded by the first of the pair.
                 if other_agv is None or agv.name < other_agv.name:

@@ -33,7 +33,7 @@ from firmware_sim.vehicle_firmware import VehicleFirmware
 from fleet_manager import daemon
 from hil.mcap_log import McapRecorder
 from hil.realtime import DEFAULT_SPIN_US, PLANT_PHASE_US, RealtimeClock, RealtimeScheduler, SendTimeGate, freeze_heap
-from hil.scenario import Scenario
+from hil.scenario import Scenario, build_swap_stations
 from interfaces import rates
 from interfaces.can.tcp_bus import HubProcess, parse_channel
 from interfaces.zenoh_transport import open_session
@@ -112,10 +112,7 @@ class PlantServer:
             self.close()
             raise
         packs = [StationVehicle(v.serial, v.firmware.body, v.firmware.bms) for v in self.vehicles]
-        self.swap_stations = [
-            SwapStation(st.node_id, scenario.layout.nodes[st.node_id].x_m, scenario.layout.nodes[st.node_id].y_m,
-                        st.swap_time_s, packs)
-            for st in scenario.fleet.swap_stations]
+        self.swap_stations = build_swap_stations(scenario, packs)
         self.crowd: Crowd | None = None
         if scenario.pedestrians:
             rng = np.random.default_rng(np.random.SeedSequence([self.seed, CROWD_SEED_TAG]))

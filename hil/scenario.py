@@ -25,9 +25,11 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from firmware_sim.swap_station import StationVehicle, SwapStation
 from fleet_manager.config import FleetConfig, fleet_config_from_fields
 from hil.faults import FaultSpec, parse_faults
 from interfaces.config_loading import ConfigError, Fields, load_yaml_file
@@ -54,6 +56,9 @@ class AgvPlacement:
     serial_number: str
     start_node: str
     initial_soc: float = DEFAULT_INITIAL_SOC  # the pack's state of charge at the start, 0..1
+    # x m, y m, yaw rad where the vehicle stands, near start_node (a navigation episode's drawn start,
+    # hil/nav_episode.py); None: on the node, at its heading. Not read from scenario files.
+    start_pose: tuple[float, float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -83,6 +88,14 @@ class Scenario:
     faults: tuple[FaultSpec, ...] = ()
     fleet: FleetConfig = DEFAULT_FLEET  # the file's `fleet:` section (defaults when absent)
     navigation: NavigationConfig = DEFAULT_NAVIGATION  # every AGV's; the route follower when absent
+
+
+def build_swap_stations(scenario: Scenario, vehicles: Sequence[StationVehicle]) -> list[SwapStation]:
+    """The plant-side controller of each swap station the scenario's fleet lists, watching `vehicles`
+    (the lockstep bench and the real-time plant build the same ones)."""
+    return [SwapStation(st.node_id, scenario.layout.nodes[st.node_id].x_m, scenario.layout.nodes[st.node_id].y_m,
+                        st.swap_time_s, list(vehicles))
+            for st in scenario.fleet.swap_stations]
 
 
 def _resolve(value: str, base: Path, library: Path) -> Path:

@@ -34,12 +34,12 @@ from hil.lockstep_can import LockstepCanChannel
 from hil.lockstep_transport import LockstepLedger, LockstepTransport, PeerLostError
 from hil.mcap_log import McapRecorder
 from hil.run_log import ReactionMonitor, RunLog
-from hil.scenario import AgvPlacement, Scenario
+from hil.scenario import AgvPlacement, Scenario, build_swap_stations
 from hil.scheduler import LockstepScheduler
 from hil.sim_clock import SimClock
 from interfaces import rates
 from interfaces.transport import Transport
-from interfaces.vda5050 import Topic, topic_key
+from interfaces.vda5050 import Order, Topic, encode, topic_key
 from interfaces.zenoh_transport import free_loopback_endpoint, open_session
 from onboard.vehicle_computer import OnboardComputer, OnboardConfig
 
@@ -83,10 +83,11 @@ class SilBench:
         if recorder is not None:
             recorder.watch_ledger(self.ledger)
         self._sessions: list[zenoh.Session] = []
+        self._transports: list[LockstepTransport] = []  # their sender threads are flushed at close
         self.fleet_endpoint = free_loopback_endpoint()
         fleet_session = self._open([self.fleet_endpoint, *zenoh_listen], [])
         self._fleet_session = fleet_session
-        self._fleet_transport = LockstepTransport(fleet_session, self.ledger)
+        self._fleet_transport = self._transport(fleet_session)
         self.fleet = FleetManager(scenario.layout, TaskStore(db_path), self._recorded(self._fleet_transport, "fleet"),
                                   self.clock, scenario.fleet)
         self.agvs: list[AgvRig] = []
@@ -99,10 +100,7 @@ class SilBench:
         # Each swap station's own controller, on the plant side: it sees the chassis on its dock, not the
         # vehicle's computer (firmware_sim/swap_station.py).
         fleet_of_packs = [StationVehicle(rig.serial, rig.firmware.body, rig.firmware.bms) for rig in self.agvs]
-        self.swap_stations = [
-            SwapStation(st.node_id, scenario.layout.nodes[st.node_id].x_m, scenario.layout.nodes[st.node_id].y_m,
-                        st.swap_time_s, fleet_of_packs)
-            for st in scenario.fleet.swap_stations]
+        self.swap_stations = build_swap_stations(scenario, fleet_of_packs)
         self.crowd: Crowd | None = None
         self.crowd_track: list[tuple[float, list[tuple[float, float]]]] = []  # t, every pedestrian's x, y
         walkers = scenario.pedestrians
@@ -130,7 +128,8 @@ class SilBench:
         sc = self.scenario
         serial, start_node = placement.serial_number, placement.start_node
         node = sc.layout.nodes[start_node]
-        body = self.plant.add_agv(serial, sc.vehicle, node.x_m, node.y_m, node.theta_rad)
+        x_m, y_m, yaw_rad = placement.start_pose or (node.x_m, node.y_m, node.theta_rad)
+        body = self.plant.add_agv(serial, sc.vehicle, x_m, y_m, yaw_rad)
         channel_name = f"{run_tag}-{serial}"
         channel = LockstepCanChannel.get(channel_name, self.clock.now_s, time_us_source=self.clock.now_us,
                                          bitrate_bit_s=sc.can_bitrate_bit_s)
@@ -145,8 +144,13 @@ class SilBench:
         if self.recorder is not None:
             self.recorder.tap_can(serial, onboard_bus, firmware_bus)
         computer = OnboardComputer(sc.vehicle, config, onboard_bus,
-                                   self._recorded(LockstepTransport(session, self.ledger), serial), self.clock)
+                                   self._recorded(self._transport(session), serial), self.clock)
         return AgvRig(serial, channel, firmware, computer, session)
+
+    def _transport(self, session: zenoh.Session) -> LockstepTransport:
+        transport = LockstepTransport(session, self.ledger)
+        self._transports.append(transport)
+        return transport
 
     def _recorded(self, transport: LockstepTransport, receiver: str) -> Transport:
         return transport if self.recorder is None else self.recorder.wrap_transport(transport, receiver)
@@ -213,6 +217,13 @@ class SilBench:
                              f"{swap.soc_before * 100:.2f} %, docked {swap.dock_offset_m * 100:.1f} cm off the node)")
         return run
 
+    def send_order(self, order: Order) -> None:
+        """Publish a VDA 5050 order to its vehicle from the fleet manager's session, outside the manager's
+        dispatch (hil/nav_episode.py drives one route this way; a move order's released nodes are left
+        alone by the manager)."""
+        key = topic_key(self.scenario.vehicle.manufacturer, order.serial_number, Topic.ORDER)
+        self._fleet_transport.publisher(key).put(encode(order))
+
     def crowd_for_faults(self) -> Crowd:
         if self.crowd is None:
             raise RuntimeError("this bench has no pedestrians")  # the constructor adds one for such faults
@@ -231,7 +242,8 @@ class SilBench:
         self.fleet.close()
         # The old subscriptions must be gone at the vehicles before the new ones count as routed.
         self._wait_for_routes(self._route_probes(fleet_bound_only=True), matched=False, wait_s=2.0)
-        self._fleet_transport = LockstepTransport(self._fleet_session, self.ledger)
+        self._fleet_transport.sender.close()  # the old manager's last messages go out before the new one's
+        self._fleet_transport = self._transport(self._fleet_session)
         self.fleet = FleetManager(self.scenario.layout, TaskStore(self.db_path),
                                   self._recorded(self._fleet_transport, "fleet"), self.clock, self.scenario.fleet)
         self._wait_for_routes()
@@ -411,6 +423,8 @@ class SilBench:
             rig.firmware.close()
             LockstepCanChannel.remove(rig.channel.name)
         self.fleet.close()
+        for transport in self._transports:
+            transport.sender.close()  # what was put before close reaches Zenoh, and the threads end
         for session in self._sessions:
             session.close()  # type: ignore[no-untyped-call]  # untyped in zenoh's stub
         self.plant.close()
@@ -422,9 +436,10 @@ def onboard_config(scenario: Scenario, placement: AgvPlacement, compare_estimato
     """The onboard computer's commissioning data for one vehicle of a scenario (this bench and the real-time
     `agv onboard run` build it the same way)."""
     sc, node = scenario, scenario.layout.nodes[placement.start_node]
+    x_m, y_m, yaw_rad = placement.start_pose or (node.x_m, node.y_m, node.theta_rad)
     return OnboardConfig(
         manufacturer=sc.vehicle.manufacturer, serial_number=placement.serial_number, map_id=sc.layout.map_id,
-        start_x_m=node.x_m, start_y_m=node.y_m, start_yaw_rad=node.theta_rad, start_node_id=placement.start_node,
+        start_x_m=x_m, start_y_m=y_m, start_yaw_rad=yaw_rad, start_node_id=placement.start_node,
         floor_markers=sc.layout.markers, layout=sc.layout, compare_estimators=compare_estimators,
         navigation=sc.navigation,
     )

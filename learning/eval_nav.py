@@ -12,7 +12,10 @@ Methods (rows, in this order):
 - SAC holonomic, SAC differential: the shipped weights (models/nav_sac_<variant>.pt), the mean action;
 - DWA: learning/dwa.py on the holonomic vehicle;
 - route follower: learning/follower_controller.py (route law + stop-on-obstacle), holonomic;
-- hybrid onboard: pending until the onboard navigation node exists (no numbers are made up for it).
+- hybrid onboard: learning/follower_controller.HybridController: the route follower, the residual (zero: the
+  shipped residual weights were trained on nav-env/2 and are left out, decision 64), the predictive guard
+  (scan tracking, constant-velocity prediction, time-to-collision slow/stop/sidestep, the warning field,
+  the progress watchdog) and the stop layer, holonomic.
 
 Controllers act on the batch's last observation (the scan inside it), so no method draws the batch's
 random stream a second time and the crowd's random choices stay the same draws for every method.
@@ -36,7 +39,15 @@ from tqdm import tqdm  # type: ignore[import-untyped]
 
 from interfaces.vehicle import load_vehicle
 from learning.dwa import DwaController
-from learning.nav_env import EpisodeMetrics, NavBatch, NavEnvConfig, evaluation_config
+from learning.nav_env import (
+    ENV_VERSION,
+    EpisodeMetrics,
+    NavBatch,
+    NavEnvConfig,
+    boxes_overlap,
+    evaluation_config,
+    point_box_distance_m,
+)
 from learning.train_nav import EVAL_LAYOUTS, EVAL_SEED, EvalRow, summarise
 from onboard.nav_policy import BEAM_COUNT, Variant, load_policy
 
@@ -115,6 +126,21 @@ def follower_act() -> Act | None:
     return act
 
 
+def zero_residual(obs: ObsArray) -> FloatArray:
+    """The residual policy that corrects nothing: the hybrid's base and guard alone."""
+    return np.zeros((len(obs), 3))
+
+
+def hybrid_act(policy: Callable[[ObsArray], FloatArray] = zero_residual) -> Act:
+    """The hybrid onboard navigation (`HybridController`, guard on) on the observation's scan."""
+    module = importlib.import_module("learning.follower_controller")
+    controller = module.HybridController(policy)
+
+    def act(batch: NavBatch, obs: ObsArray) -> FloatArray:
+        return np.asarray(controller.act(batch, ranges_from_observations(obs, batch.vehicle.scanner.range_max_m)))
+    return act
+
+
 def default_methods(models_dir: Path = MODELS_DIR) -> list[Method]:
     follower = importlib.util.find_spec("learning.follower_controller") is not None
     return [
@@ -124,7 +150,8 @@ def default_methods(models_dir: Path = MODELS_DIR) -> list[Method]:
         Method("DWA", "holonomic", lambda: DwaController().act, paper="DWA"),
         Method("route follower", "holonomic", _follower_or_raise if follower else None,
                pending="" if follower else "learning/follower_controller.py not present"),
-        Method("hybrid onboard", "holonomic", None, pending="the onboard navigation node is not built yet"),
+        Method("hybrid onboard", "holonomic", hybrid_act if follower else None,
+               pending="" if follower else "learning/follower_controller.py not present"),
     ]
 
 
@@ -302,7 +329,11 @@ def format_section(rows: Sequence[MethodRow], methods: Sequence[Method], latency
         "successes) and not comparable one to one. SAC: the shipped weights (under-trained, see their cards), "
         "mean action. DWA: `learning/dwa.py` on the scan (decision in docs/decisions.md), holonomic; the "
         "seed's DWA ran ROS parameters on the ground-truth map. Route follower: "
-        "`learning/follower_controller.py` (route law + stop-on-obstacle), holonomic.",
+        "`learning/follower_controller.py` (route law + stop-on-obstacle), holonomic. Hybrid onboard: "
+        "`HybridController` (route follower, residual left at zero, predictive guard: scan tracking with "
+        "constant-velocity prediction, time-to-collision slow / stop / sidestep, the warning field, a progress "
+        "watchdog; the stop layer on top), holonomic (decision 64). Environment: "
+        f"`{ENV_VERSION}` (pedestrians react to the vehicles as the plant's crowd does, decision 64).",
         "",
         format_table(rows, methods),
         "",
@@ -316,3 +347,98 @@ def format_section(rows: Sequence[MethodRow], methods: Sequence[Method], latency
     if pending:
         lines += ["", "Not measured: " + "; ".join(pending) + "."]
     return "\n".join(lines)
+
+
+# -- what the collisions are --------------------------------------------------------------------------------
+
+CONTACT_KINDS = ("static", "pedestrian into standing AGV", "pedestrian closing faster", "AGV closing faster",
+                 "peer AGV, vehicle standing", "peer AGV closing faster", "AGV closing faster on a peer")
+STANDING_M_S = 0.05  # below this planar speed the vehicle counts as standing
+
+
+class _CensusBatch(NavBatch):
+    """A `NavBatch` that classifies each contact just before the episode is reset (`contacts`)."""
+
+    def __init__(self, config: NavEnvConfig, n: int, seed: int) -> None:
+        super().__init__(config, n, seed)
+        self.contacts: list[dict[str, float | str]] = []
+
+    def _reset_one(self, i: int) -> None:
+        if self.steps[i] > 0 and self.collisions()[i]:
+            self.contacts.append(self.classify_contact(i))
+        super()._reset_one(i)
+
+    def classify_contact(self, i: int) -> dict[str, float | str]:
+        """Who touched whom in environment i: static geometry, a pedestrian (who closed faster along the
+        line between them), a peer AGV. Speeds are world-frame, m/s."""
+        xy, yaw = self.pose[i, 0:2], self.pose[i, 2]
+        c, s = math.cos(yaw), math.sin(yaw)
+        v_world = np.array([c * self.vel[i, 0] - s * self.vel[i, 1], s * self.vel[i, 0] + c * self.vel[i, 1]])
+        speed = float(np.hypot(*v_world))
+        standing = speed < STANDING_M_S
+        dist, normal = point_box_distance_m(self.ped_pos[i], xy[None], self.half_m, np.array([yaw]))
+        touching = (dist < self.config.pedestrian_radius_m) & self.ped_active[i]
+        if touching.any():
+            k = int(np.flatnonzero(touching)[np.argmin(dist[touching])])
+            n_out = normal[k]  # from the vehicle toward the person
+            ped_in = float(-(self.ped_vel[i, k] @ n_out))  # the person's speed toward the vehicle
+            agv_in = float(v_world @ n_out)  # the vehicle's speed toward the person
+            kind = ("pedestrian into standing AGV" if standing else
+                    "pedestrian closing faster" if ped_in >= agv_in else "AGV closing faster")
+            return {"kind": kind, "agv_speed_m_s": speed, "other_in_m_s": ped_in, "agv_in_m_s": agv_in}
+        peers = boxes_overlap(xy[None], self.half_m, np.array([yaw]), self.peer_pos[i], self.half_m,
+                              self.peer_yaw[i]) & self.peer_active[i]
+        if peers.any():
+            k = int(np.flatnonzero(peers)[0])
+            line = self.peer_pos[i, k] - xy
+            line = line / max(float(np.hypot(*line)), 1e-9)  # from the vehicle toward the peer
+            peer_in = float(-(self.peer_velocity()[i, k] @ line))
+            agv_in = float(v_world @ line)
+            kind = ("peer AGV, vehicle standing" if standing else
+                    "peer AGV closing faster" if peer_in >= agv_in else "AGV closing faster on a peer")
+            return {"kind": kind, "agv_speed_m_s": speed, "other_in_m_s": peer_in, "agv_in_m_s": agv_in}
+        return {"kind": "static", "agv_speed_m_s": speed, "other_in_m_s": 0.0, "agv_in_m_s": 0.0}
+
+
+def collision_census(act: Act, layout: str = "A", collisions: int = 100, envs: int = 100, seed: int = EVAL_SEED,
+                     max_steps: int = 20_000) -> dict[str, int]:
+    """Counts of `CONTACT_KINDS` over the first `collisions` contacts of a controller on a layout at the
+    seed's maximum density (episodes run on, reset after each end, until that many contacts)."""
+    batch = _CensusBatch(evaluation_config(layout, "holonomic"), envs, seed)
+    obs = batch.reset_all()
+    for _ in range(max_steps):
+        if len(batch.contacts) >= collisions:
+            break
+        obs = batch.step_twist(act(batch, obs)).obs
+    counts = dict.fromkeys(CONTACT_KINDS, 0)
+    for contact in batch.contacts[:collisions]:
+        counts[str(contact["kind"])] += 1
+    return counts
+
+
+def census_methods(models_dir: Path = MODELS_DIR) -> dict[str, Callable[[], Act]]:
+    """Controllers `collision_census` can be run on: the follower, the hybrid as evaluated (guard, zero
+    residual), with the shipped residual, and the hybrid as it was before the guard (residual, no guard)."""
+    def residual() -> Callable[[ObsArray], FloatArray]:
+        return load_policy(models_dir / "nav_sac_residual.pt", load_vehicle().limits, "residual").action
+
+    def unguarded() -> Act:
+        module = importlib.import_module("learning.follower_controller")
+        controller = module.HybridController(residual(), guard=None)
+        return lambda batch, obs: np.asarray(controller.act(batch, ranges_from_observations(
+            obs, batch.vehicle.scanner.range_max_m)))
+    return {"follower": _follower_or_raise, "hybrid": hybrid_act, "hybrid-residual": lambda: hybrid_act(residual()),
+            "hybrid-unguarded": unguarded}
+
+
+if __name__ == "__main__":
+    import argparse
+    import json
+
+    parser = argparse.ArgumentParser(description="what a controller's collisions are (decision 64)")
+    parser.add_argument("method", choices=sorted(census_methods()))
+    parser.add_argument("--layout", default="A")
+    parser.add_argument("--collisions", type=int, default=100)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    print(json.dumps(collision_census(census_methods()[args.method](), args.layout, args.collisions)))

@@ -39,11 +39,17 @@ import numpy.typing as npt
 
 from interfaces.vehicle import VehicleSpec
 from learning.nav_env import NavBatch, NavEnvConfig, StepResult
+from onboard.nav_guard import GuardConfig, NavGuard, ScanTracker
 from onboard.nav_policy import BEAM_COUNT, build_observations, build_residual_observations, residual_twist
 from onboard.route_follower import FollowerParams
+from onboard.static_map import StaticMap
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
+# The guard's pieces live onboard (onboard/nav_guard.py); GuardConfig and ScanTracker are re-exported here.
+__all__ = ["FollowerConfig", "FollowerController", "GuardConfig", "HybridController", "PredictiveGuard",
+           "ResidualBatch", "ScanTracker"]
+DEFAULT_GUARD = GuardConfig()  # frozen: one default shared safely
 
 
 @dataclass(frozen=True)
@@ -65,6 +71,7 @@ class FollowerController:
     def __init__(self, config: FollowerConfig | NavEnvConfig | None = None) -> None:
         self.config = config if isinstance(config, FollowerConfig) else FollowerConfig()
         self._clear_s: FloatArray | None = None  # how long the lane has been clear since a stop
+        self.allow_retreat = False  # True: a return inside the margin stops only motion toward it (decision 64)
         self._stopped: BoolArray | None = None
 
     def __call__(self, batch: NavBatch) -> FloatArray:
@@ -166,6 +173,8 @@ class FollowerController:
         side = (hx * np.abs(uy) + hy * np.abs(ux) + m)[:, None]
         in_lane = hit & (along > 0.0) & (along - front <= stop_m[:, None]) & (lateral <= side)
         in_box = hit & (np.abs(px) < hx + m) & (np.abs(py) < hy + m)  # something already inside the margin
+        if self.allow_retreat:  # the hybrid's guard: moving away from what is inside the margin is let through
+            in_box &= along > 0.0
         wants_to_move = (cmd_speed >= 0.05) | moving
         return np.asarray(wants_to_move & (in_lane.any(-1) | in_box.any(-1)))
 
@@ -225,20 +234,83 @@ class ResidualBatch(NavBatch):
         return self.step_twist(self.hybrid_twist(action_unit))
 
 
+class PredictiveGuard:
+    """The predictive guard (decision 64, `onboard.nav_guard.NavGuard`: the onboard node runs the same code)
+    over a `NavBatch`: between the proposed twist (follower + residual) and the stop layer, per vehicle. It
+    builds the site's map from the batch's layout, and starts a vehicle's tracks and watchdog afresh with
+    each of its episodes."""
+
+    def __init__(self, config: GuardConfig | None = None) -> None:
+        self.config = config or GuardConfig()
+        self.guard: NavGuard | None = None
+        self._layout: object | None = None
+
+    def _sync(self, batch: NavBatch) -> NavGuard:
+        if self.guard is None or self.guard.n != batch.n or self._layout is not batch.world.layout:
+            old = self.guard
+            cfg = batch.config
+            self.guard = NavGuard(self.config, StaticMap.from_layout(batch.world.layout), batch.beam_angles,
+                                  batch.half_m, batch.vehicle.limits, batch.vehicle.safety, cfg.dt_s,
+                                  cfg.actuation_delay_steps * cfg.dt_s, batch.n)
+            if old is not None:  # the counters run on over a new layout
+                self.guard.evasions, self.guard.warnings, self.guard.backoffs = old.evasions, old.warnings, old.backoffs
+            self._layout = batch.world.layout
+        self.guard.reset(batch.steps == 0)
+        return self.guard
+
+    def __call__(self, batch: NavBatch, proposal: FloatArray, ranges_m: FloatArray,
+                 lane_blocked: Callable[[FloatArray], BoolArray] | None = None) -> FloatArray:
+        """The guarded twists (N, 3); `lane_blocked` as `NavGuard`'s."""
+        guard = self._sync(batch)
+        return guard(batch.pose, batch.vel, batch.goal_xy(), batch.final_goal_xy(), proposal, ranges_m, lane_blocked)
+
+    @property
+    def evasions(self) -> int:
+        return 0 if self.guard is None else self.guard.evasions
+
+    @property
+    def warnings(self) -> int:
+        return 0 if self.guard is None else self.guard.warnings
+
+    @property
+    def backoffs(self) -> int:
+        return 0 if self.guard is None else self.guard.backoffs
+
+    @property
+    def last_choice(self) -> npt.NDArray[np.int64]:
+        return np.zeros(0, dtype=np.int64) if self.guard is None else self.guard.last_choice
+
+    @property
+    def last_ttc_s(self) -> FloatArray:
+        return np.zeros(0) if self.guard is None else self.guard.last_ttc_s
+
+
 class HybridController:
     """The hybrid onboard navigation as a `controller(batch) -> twists (n, 3)` for `evaluate_controller`:
     the follower's route twist, plus the residual policy's correction (`policy(obs (n, 35)) -> unit actions
-    (n, 3)`, e.g. `onboard.nav_policy.NavPolicy.action`), under the follower's stop layer."""
+    (n, 3)`, e.g. `onboard.nav_policy.NavPolicy.action`), then the predictive guard (`guard`, decision 64;
+    None: without it, as before), under the follower's stop layer."""
 
     def __init__(self, policy: Callable[[npt.NDArray[np.float32]], FloatArray],
-                 config: FollowerConfig | NavEnvConfig | None = None) -> None:
+                 config: FollowerConfig | NavEnvConfig | None = None, *,
+                 guard: GuardConfig | None = DEFAULT_GUARD) -> None:
         self.policy = policy
         self.follower = FollowerController(config)
+        self.guard = PredictiveGuard(guard) if guard is not None else None
+        self.follower.allow_retreat = guard is not None and guard.allow_retreat
 
     def __call__(self, batch: NavBatch) -> FloatArray:
-        ranges = batch.scan_ranges_m()
+        return self.act(batch)
+
+    def act(self, batch: NavBatch, ranges_m: FloatArray | None = None) -> FloatArray:
+        """Twists (n, 3) for the batch's present state; `ranges_m` (n, 24) the scan to use (default: a new
+        one from the batch)."""
+        ranges = batch.scan_ranges_m() if ranges_m is None else np.asarray(ranges_m, dtype=np.float64)
         obs = build_observations(ranges, batch.pose, batch.vel, batch.goal_xy(), batch.prev_cmd,
                                  batch.vehicle.scanner, batch.act)
         base = self.follower.route_twist(batch)
         action = self.policy(build_residual_observations(obs, base, batch.act))
-        return self.follower.stop_layer(batch, residual_twist(base, action, batch.act), ranges)
+        twist = residual_twist(base, action, batch.act)
+        if self.guard is not None:
+            twist = self.guard(batch, twist, ranges, lambda tw: self.follower.lane_blocked(batch, tw, ranges))
+        return self.follower.stop_layer(batch, twist, ranges)

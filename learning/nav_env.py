@@ -10,8 +10,9 @@ What it reproduces, and where each fact comes from:
 - the scanner of interfaces/vehicle.py (24 beams over 350 degrees, 10 m, from the chassis centre),
   Gaussian range noise; no return beyond range_max_m (NaN here, None on the CAN side);
 - pedestrians: discs of 0.25 m (the plant's), a social force model (goal attraction with a 0.5 s
-  relaxation, exponential repulsion from each other, from the vehicle and from peer AGVs) walking from
-  node to node along the lanes, desired speed N(1.2, 0.2) clipped to [0.8, 1.6] m/s (seed);
+  relaxation, exponential repulsion from each other, and from the vehicle and peer AGVs where they will be
+  at closest approach, as the plant's crowd does: decision 64) walking from node to node along the lanes,
+  desired speed N(1.2, 0.2) clipped to [0.8, 1.6] m/s (seed);
 - peer AGVs: MX-1 boxes patrolling node to node at the node heading (Mecanum, they never turn), stopping
   when the vehicle is in their lane ahead, turning back after 3 s blocked;
 - the vehicle: the MX-1 footprint, one control step of actuation delay (seed), then a jerk-limited
@@ -41,7 +42,6 @@ import numpy as np
 import numpy.typing as npt
 from gymnasium.vector import AutoresetMode
 
-import interfaces
 from interfaces.layout import Layout, load_layout
 from interfaces.vehicle import VehicleSpec, load_vehicle
 from onboard.nav_policy import ActionLimits, Variant, action_limits, build_observations, scale_action
@@ -50,8 +50,10 @@ FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 BoolArray = npt.NDArray[np.bool_]
 
-ENV_VERSION = "nav-env/2"  # bump when dynamics, reward or observation change: the model card records it
-LAYOUT_DIR = Path(interfaces.__file__).resolve().parents[1] / "hil" / "layouts"  # read as data only
+ENV_VERSION = "nav-env/3"  # bump when dynamics, reward or observation change: the model card records it
+# Read as data only; from this file, not from `interfaces.__file__`: a test folder named `interfaces` on
+# sys.path can make that a namespace package without a file.
+LAYOUT_DIR = Path(__file__).resolve().parents[1] / "hil" / "layouts"
 LAYOUT_FILES = {k: LAYOUT_DIR / f"warehouse_{k.lower()}.yaml" for k in "ABCD"}
 
 Outcome = Literal["success", "collision", "timeout"]
@@ -76,6 +78,10 @@ class NavEnvConfig:
     pedestrian_speed_range_m_s: tuple[float, float] = (0.8, 1.6)
     pedestrian_radius_m: float = 0.25  # firmware_sim/pedestrians.py
     pedestrian_lane_offset_m: float = 0.2  # how far off the lane centre a pedestrian walks, at most
+    # people's repulsion from the vehicle and the peers (decision 64, the plant's values): A exp(-gap / B)
+    pedestrian_agv_strength_m_s2: float = 15.0
+    pedestrian_agv_range_m: float = 0.4
+    pedestrian_agv_anticipation_s: float = 1.5
     peer_speed_m_s: tuple[float, float] = (0.4, 0.8)
     spawn_clearance_m: float = 2.5  # pedestrians and peers start at least this far from the vehicle
     reward_goal: float = 100.0
@@ -472,13 +478,14 @@ class NavBatch:
         mask = self.ped_active[:, :, None] & self.ped_active[:, None, :] & ~np.eye(self.max_peds, dtype=bool)
         mag = np.where(mask, 2.0 * np.exp((2 * r - dd) / 0.3), 0.0)
         force += (mag[..., None] * diff / dd[..., None]).sum(2)
-        # and keep clear of the vehicle and of the peers (boxes), more strongly: they are machines
-        dist_v, n_v = point_box_distance_m(self.ped_pos, self.pose[:, None, 0:2], self.half_m, self.pose[:, None, 2])
-        force += (4.0 * np.exp((r - dist_v) / 0.3))[..., None] * n_v
-        dist_p, n_p = point_box_distance_m(self.ped_pos[:, :, None, :], self.peer_pos[:, None, :, :], self.half_m,
-                                           self.peer_yaw[:, None, :])
-        mag_p = np.where(self.peer_active[:, None, :], 4.0 * np.exp((r - dist_p) / 0.3), 0.0)
-        force += (mag_p[..., None] * n_p).sum(2)
+        # and keep clear of the vehicle and of the peers (boxes) where they will be (decision 64: the plant's
+        # model, firmware_sim/pedestrians.py): the footprint moved on along its velocity to the time of
+        # closest approach, at most `pedestrian_agv_anticipation_s` ahead
+        c, s = np.cos(self.pose[:, 2]), np.sin(self.pose[:, 2])
+        v_agv = np.stack([c * self.vel[:, 0] - s * self.vel[:, 1], s * self.vel[:, 0] + c * self.vel[:, 1]], -1)
+        force += self._agv_repulsion(self.pose[:, None, 0:2], v_agv[:, None, :], self.pose[:, None, 2],
+                                     np.ones((self.n, 1), dtype=bool))
+        force += self._agv_repulsion(self.peer_pos, self.peer_velocity(), self.peer_yaw, self.peer_active)
         self.ped_vel += force * dt
         speed = np.hypot(self.ped_vel[..., 0], self.ped_vel[..., 1])
         cap = 1.3 * self.ped_speed
@@ -512,6 +519,31 @@ class NavBatch:
             self.peer_target = new_target
             self.peer_yaw = w.node_theta[self.peer_target]
             self.peer_blocked_s = np.where(turn_back, 0.0, self.peer_blocked_s)
+
+    def peer_velocity(self) -> FloatArray:
+        """Peers' world velocities (N, A, 2) as they move now: toward their target node unless blocked."""
+        e = self.world.node_xy[self.peer_target] - self.peer_pos
+        dist = np.hypot(e[..., 0], e[..., 1])
+        moving = ~(self.peer_blocked_s > 0.0) & (dist > 0.05) & self.peer_active
+        u = e / np.maximum(dist, 1e-9)[..., None]
+        return np.asarray(np.where(moving[..., None], u * self.peer_speed[..., None], 0.0))
+
+    def _agv_repulsion(self, centre: FloatArray, velocity: FloatArray, yaw: FloatArray,
+                       active: BoolArray) -> FloatArray:
+        """Sum over boxes (N, K) of A exp(-gap / B) on each pedestrian (N, P, 2), gap to the footprint at the
+        time of closest approach along the box's velocity (N, K, 2)."""
+        cfg = self.config
+        rel = self.ped_pos[:, :, None, :] - centre[:, None, :, :]  # (N, P, K, 2)
+        v = velocity[:, None, :, :]
+        speed2 = (v * v).sum(-1)
+        t = np.clip(np.where(speed2 > 1e-6, (rel * v).sum(-1) / np.maximum(speed2, 1e-12), 0.0), 0.0,
+                    cfg.pedestrian_agv_anticipation_s)
+        future = centre[:, None, :, :] + t[..., None] * v
+        dist, normal = point_box_distance_m(self.ped_pos[:, :, None, :], future, self.half_m, yaw[:, None, :])
+        gap = np.maximum(dist - cfg.pedestrian_radius_m, -cfg.pedestrian_radius_m)
+        mag = np.where(active[:, None, :], cfg.pedestrian_agv_strength_m_s2 * np.exp(-gap / cfg.pedestrian_agv_range_m),
+                       0.0)
+        return np.asarray((mag[..., None] * normal).sum(2))
 
     # -- sensing and contact --
 

@@ -15,6 +15,12 @@ and the miss is counted. The follower also drives with no fresh scan, and the la
 leg's stop node, where the node needs the vehicle at rest inside its deviation range (the policy was
 trained to come within 0.3 m, not to stop there).
 
+The residual (hybrid) variant's twist then passes the predictive guard (`onboard/nav_guard.py`, decision 64),
+the same code as the fast environment's `HybridController`: fed each decision with the scan, the EKF's pose
+and body velocity, the next and the last route node; its lane test is the protective field's (a candidate the
+field would stop is not admissible). It needs the site's map (`static_map`, to tell people from shelves);
+without one the hybrid drives unguarded. Its choices are counted in the summary and the state entry.
+
 The twist goes to the motion layer in place of the follower's (`OnboardComputer.navigation`); the
 supervisor's reaction and the scanner's fields act below it, in `OnboardComputer.motion`, as for the
 follower.
@@ -39,6 +45,9 @@ import numpy.typing as npt
 from interfaces import rates
 from interfaces.vda5050 import ErrorReference, InfoLevel, Information
 from interfaces.vehicle import VehicleSpec
+from onboard.nav_guard import GUARD_CHOICES, GuardConfig, NavGuard, choice_name
+from onboard.protective_field import FieldState, ProtectiveField
+from onboard.static_map import StaticMap
 from onboard.timing import LogHistogram
 
 if TYPE_CHECKING:
@@ -52,6 +61,9 @@ if POLICY_PERIOD_US != 100_000:
     raise AssertionError(f"the navigation policy runs at 10 Hz, every second navigation cycle; the navigation "
                          f"group's period is now {rates.RATES['navigation'].period_us} us")
 NAV_POLICY_INFO_TYPE = "navigationPolicy"  # state.information: inferences, misses, latency
+# The command's actuation delay the guard's rollout assumes: the twist decided now is held for one decision,
+# as the fast environment's one step of delay (learning/nav_env.py, actuation_delay_steps = 1).
+GUARD_ACTUATION_DELAY_S = POLICY_PERIOD_US / 1e6
 
 Twist = tuple[float, float, float]
 
@@ -97,9 +109,11 @@ class NavNode:
     """The learned planner with its budget and its fallback, for one vehicle."""
 
     def __init__(self, config: NavigationConfig, spec: VehicleSpec, policy: Policy | None = None,
-                 clock_ns: Callable[[], int] = time.perf_counter_ns) -> None:
+                 clock_ns: Callable[[], int] = time.perf_counter_ns, static_map: StaticMap | None = None,
+                 guard: GuardConfig | None = GuardConfig()) -> None:  # noqa: B008  # frozen: shared safely
         """policy: an already loaded policy (tests inject slow or failing ones); None loads
-        `config.weights`, so a missing, corrupt or mis-shaped file fails here, before the first cycle."""
+        `config.weights`, so a missing, corrupt or mis-shaped file fails here, before the first cycle.
+        static_map: the site's (the guard needs it); guard: the residual variant's guard (None: none)."""
         if config.mode != "policy":
             raise ValueError(f"NavNode runs the policy; navigation mode is {config.mode!r}")
         nav_policy = _nav_policy()
@@ -142,6 +156,30 @@ class NavNode:
         self.latency_ns = LogHistogram()
         # Told each inference's time and whether it met the budget (an MCAP recorder, hil/mcap_log.py).
         self.inference_hook: Callable[[int, bool], None] | None = None
+        self.spec = spec
+        self.guard_config = guard
+        self.guard: NavGuard | None = None
+        self._field = ProtectiveField(spec.safety, spec.chassis, spec.scanner, spec.limits.max_speed_m_s)
+        self._mount = (spec.scanner.mount_x_m, spec.scanner.mount_y_m)
+        self.guard_steps = 0  # decisions the guard saw
+        self.guard_replaced = 0  # ... where it changed the proposal
+        self.guard_choices = dict.fromkeys(GUARD_CHOICES, 0)
+        self.guard_warnings = 0  # ... where a moving object ahead capped the speed
+        self.guard_backoffs = 0  # watchdog triggers (no progress in its window)
+        self.guard_repeated_scans = 0  # decisions that saw the previous decision's scan again
+        self._guard_scan: Sequence[float | None] | None = None
+        if static_map is not None:
+            self.use_site_map(static_map)
+
+    def use_site_map(self, static_map: StaticMap | None) -> None:
+        """The site's map for the guard (the residual variant's; None: no guard)."""
+        if static_map is None or self.guard_config is None or self.policy.act.variant != "residual":
+            self.guard = None
+            return
+        spec = self.spec
+        half = np.array([spec.chassis.length_m / 2, spec.chassis.width_m / 2])
+        self.guard = NavGuard(self.guard_config, static_map, np.asarray(spec.scanner.beam_angles_rad()), half,
+                              spec.limits, spec.safety, POLICY_PERIOD_US / 1e6, GUARD_ACTUATION_DELAY_S)
 
     @property
     def variant(self) -> str:
@@ -152,6 +190,9 @@ class NavNode:
         self._slot = None
         self._held = None
         self._previous_command = (0.0, 0.0, 0.0)
+        if self.guard is not None:
+            self.guard.reset()
+        self._guard_scan = None
 
     def observation(self, ranges_m: Sequence[float | None], pose: Twist, velocity_body: Twist,
                     goal_xy_m: tuple[float, float], follower_twist: Twist) -> npt.NDArray[np.float32]:
@@ -186,6 +227,11 @@ class NavNode:
             self.follower_decisions += 1
         else:
             self._held = self._decide(ranges_m, pose, velocity_body, goal_xy_m, follower_twist)
+            if self.guard is not None:
+                proposal = follower_twist if self._held is None else self._held
+                guarded = self._guarded(proposal, ranges_m, pose, velocity_body, goal_xy_m, stop_xy_m)
+                if guarded is not None:
+                    self._held = guarded
         twist = follower_twist if self._held is None else self._capped(self._held, speed_limit_m_s)
         self._previous_command = twist
         return twist
@@ -213,6 +259,39 @@ class NavNode:
             self.budget_misses += 1
             return None
         return float(out[0]), float(out[1]), float(out[2])
+
+    def _guarded(self, proposal: Twist, ranges_m: Sequence[float | None], pose: Twist, velocity_body: Twist,
+                 goal_xy_m: tuple[float, float], stop_xy_m: tuple[float, float]) -> Twist | None:
+        """The guard's twist for this decision, or None where it keeps the proposal."""
+        guard = self.guard
+        assert guard is not None
+        if ranges_m is self._guard_scan:
+            self.guard_repeated_scans += 1  # tracked as if a new scan: its objects' velocities are underrated
+        self._guard_scan = ranges_m
+        ranges = np.array([[math.nan if r is None else r for r in ranges_m]], dtype=np.float64)
+        x, y, yaw = pose
+        c, s = math.cos(yaw), math.sin(yaw)
+        scan_pose = np.array([[x + c * self._mount[0] - s * self._mount[1], y + s * self._mount[0] + c * self._mount[1],
+                               yaw]])
+
+        def lane_blocked(twists: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
+            # The supervisor's protective field on the candidate: what it would stop would stand the vehicle still.
+            tw = twists[0]
+            verdict = self._field.evaluate(ranges_m, velocity_body, (float(tw[0]), float(tw[1]), float(tw[2])))
+            return np.array([verdict.state is FieldState.PROTECTIVE])
+
+        out = guard(np.array([pose]), np.array([velocity_body]), np.array([goal_xy_m]), np.array([stop_xy_m]),
+                    np.array([proposal]), ranges, lane_blocked, scan_pose)
+        self.guard_steps += 1
+        self.guard_warnings += int(guard.last_warned[0])
+        self.guard_backoffs = guard.backoffs
+        kept = bool(guard.last_kept[0])
+        self.guard_choices[choice_name(int(guard.last_choice[0]), kept, bool(guard.last_warned[0]),
+                                       bool(guard.last_backing[0]))] += 1
+        if kept:
+            return None
+        self.guard_replaced += 1
+        return float(out[0, 0]), float(out[0, 1]), float(out[0, 2])
 
     @staticmethod
     def _capped(twist: Twist, speed_limit_m_s: float | None) -> Twist:
@@ -246,6 +325,10 @@ class NavNode:
             "min_decision_interval_ms": (None if self.min_decision_interval_us is None
                                          else self.min_decision_interval_us / 1e3),
             "latency_us": self.latency_us(),
+            "guard": None if self.guard is None else {
+                "steps": self.guard_steps, "replaced": self.guard_replaced, "choices": dict(self.guard_choices),
+                "warnings": self.guard_warnings, "backoffs": self.guard_backoffs,
+                "repeated_scans": self.guard_repeated_scans},
         }
 
     def information(self) -> Information:
@@ -259,6 +342,10 @@ class NavNode:
             "followerDecisions": self.follower_decisions, "latencyP50Us": lat["p50"], "latencyP99Us": lat["p99"],
             "latencyMaxUs": lat["max"],
         }
+        if self.guard is not None:
+            refs.update({"guardSteps": self.guard_steps, "guardReplaced": self.guard_replaced,
+                         "guardWarnings": self.guard_warnings, "guardBackoffs": self.guard_backoffs,
+                         **{f"guard{k.capitalize()}": v for k, v in self.guard_choices.items() if k != "proposal"}})
         description = (f"navigation policy ({self.variant}): {self.inferences} inferences, p50 {lat['p50']} us, "
                        f"p99 {lat['p99']} us, max {lat['max']} us; fell back to the follower {self.fallbacks} "
                        f"times ({self.budget_misses} past the {self.config.budget_ms:g} ms budget, "

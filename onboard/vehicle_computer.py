@@ -143,6 +143,8 @@ class OnboardComputer:
         camera = spec.marker_reader
         static_map = None if config.layout is None else StaticMap.from_layout(config.layout)
         self.field = ProtectiveField(spec.safety, spec.chassis, spec.scanner, spec.limits.max_speed_m_s, static_map)
+        if self.nav_node is not None:
+            self.nav_node.use_site_map(static_map)  # the hybrid's predictive guard tells shelves from movers by it
         self._braking_to_cap = False
         self.field_latch = FieldLatch(round(spec.safety.restart_delay_s * 1e6))
         # The yaw deceleration that loads the wheels as much as the translational stop does.

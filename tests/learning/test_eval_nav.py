@@ -1,5 +1,5 @@
-"""The navigation evaluation table (learning/eval_nav.py): its shape, its row order, and the pairing of
-episodes across methods."""
+"""The navigation evaluation table (learning/eval_nav.py): its shape, its row order, the pairing of
+episodes across methods, and the census of what a contact was."""
 
 from __future__ import annotations
 
@@ -20,11 +20,9 @@ def test_two_episode_table_has_every_column_and_the_rows_in_order() -> None:
     assert [m.name for m in methods] == list(eval_nav.METHOD_ORDER)
     rows = eval_nav.run_table(methods, ["A"], episodes=2, show_progress=False, max_steps=80)
     assert [r.method for r in rows] == list(eval_nav.METHOD_ORDER)
-    hybrid = rows[-1]
-    assert hybrid.row is None and "not built" in hybrid.note  # pending, no numbers
+    assert all(r.row is not None for r in rows)  # the hybrid row is measured now (decision 64)
     for r in rows:
-        if r.row is None:
-            continue
+        assert r.row is not None
         e = r.row
         assert e.episodes == 2 and e.layout == "A"
         assert math.isclose(e.success_pct + e.collision_pct + e.timeout_pct, 100.0)
@@ -39,9 +37,9 @@ def test_two_episode_table_has_every_column_and_the_rows_in_order() -> None:
     names = [cells[1] for cells in body]
     assert names[names.index("SAC differential") + 1] == "*seed 002 SAC (paper)*"
     assert names[names.index("DWA") + 1] == "*seed 002 DWA (paper)*"
-    assert body[names.index("hybrid onboard")][2] == "pending"
+    assert body[names.index("hybrid onboard")][2] == "2"
     averages = eval_nav.format_averages(rows)
-    assert "| hybrid onboard | pending |" in averages
+    assert "| hybrid onboard | 1 |" in averages
 
 
 def test_every_method_gets_the_same_episodes() -> None:
@@ -63,3 +61,25 @@ def _reset(variant: str) -> NavBatch:
     batch = NavBatch(evaluation_config("B", variant), 2, EVAL_SEED)  # type: ignore[arg-type]
     batch.reset_all()
     return batch
+
+
+def test_contacts_are_told_apart_by_who_moved() -> None:
+    batch = eval_nav._CensusBatch(evaluation_config("D", "holonomic"), 1, EVAL_SEED)
+    batch.reset_all()
+    batch.ped_active[0], batch.peer_active[0] = False, False
+    batch.pose[0], batch.vel[0] = (10.0, 10.0, 0.0), 0.0
+    batch.ped_active[0, 0] = True
+    batch.ped_pos[0, 0], batch.ped_vel[0, 0] = (10.0 + 0.4 + 0.2, 10.0), (-1.0, 0.0)  # walking into its bumper
+    assert batch.collisions()[0]
+    assert batch.classify_contact(0)["kind"] == "pedestrian into standing AGV"
+    batch.vel[0] = (0.5, 0.0, 0.0)
+    assert batch.classify_contact(0)["kind"] == "pedestrian closing faster"
+    batch.ped_vel[0, 0] = (0.0, 1.0)  # crossing: the vehicle drives into the person
+    assert batch.classify_contact(0)["kind"] == "AGV closing faster"
+    batch.ped_active[0] = False
+    batch.peer_active[0, 0], batch.peer_yaw[0, 0], batch.peer_pos[0, 0] = True, 0.0, (10.0 + 0.79, 10.0)
+    batch.peer_blocked_s[0, 0] = 1.0  # standing, blocked by the vehicle
+    assert batch.classify_contact(0)["kind"] == "AGV closing faster on a peer"
+    batch.peer_active[0] = False
+    batch.pose[0, 0] = 0.39  # through the west wall
+    assert batch.classify_contact(0)["kind"] == "static"

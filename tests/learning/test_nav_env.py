@@ -1,5 +1,6 @@
 """learning/nav_env.py: seeded determinism, the Gymnasium API, contact and success on constructed
-cases, the scanner against a wall at a known distance, the actuation delay and acceleration limit."""
+cases, the scanner against a wall at a known distance, the actuation delay and acceleration limit, and
+pedestrians that keep clear of the vehicles."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ from learning.nav_env import (
     NavVecEnv,
     boxes_overlap,
     evaluation_config,
+    point_box_distance_m,
 )
 
 EMPTY = NavEnvConfig(layout="A", pedestrians=(0, 0), peer_agvs=(0, 0), scanner_noise_m=(0.0, 0.0))
@@ -163,3 +165,38 @@ def test_progress_is_rewarded() -> None:
     res = batch.step(np.zeros((1, 3)))
     assert not res.terminated[0]
     assert res.reward[0] == pytest.approx(2.0 * (3.0 - 2.9), abs=1e-9)  # k_p (d_prev - d), standing still
+
+
+def _walker_toward_vehicle(strength_m_s2: float, vehicle_speed_m_s: float) -> float:
+    """The closest a person heading for the node a vehicle stands on (or drives through, at
+    `vehicle_speed_m_s` toward the person) comes to its footprint, centre to box, over 5 s."""
+    cfg = NavEnvConfig(layout="D", pedestrians=(1, 1), peer_agvs=(0, 0), pedestrian_agv_strength_m_s2=strength_m_s2)
+    batch = NavBatch(cfg, 1, seed=1)
+    batch.reset_all()
+    w = batch.world
+    node, nb = 0, int(w.neighbours[0, 0])
+    toward = w.node_xy[nb] - w.node_xy[node]
+    batch.pose[0] = [*w.node_xy[node], math.atan2(toward[1], toward[0])]
+    batch.vel[:], batch.acc[:] = 0.0, 0.0
+    batch.vel[0, 0] = vehicle_speed_m_s
+    batch.peer_active[0] = False
+    batch.ped_pos[0, 0], batch.ped_vel[0, 0], batch.ped_offset[0, 0] = w.node_xy[nb], 0.0, 0.0
+    batch.ped_target[0, 0], batch.ped_prev[0, 0], batch.ped_speed[0, 0] = node, nb, 1.6
+    closest = math.inf
+    for _ in range(100):
+        batch._move_crowd(0.05)
+        heading = np.array([math.cos(batch.pose[0, 2]), math.sin(batch.pose[0, 2])])
+        batch.pose[0, 0:2] += batch.vel[0, 0] * 0.05 * heading
+        d, _ = point_box_distance_m(batch.ped_pos[0], batch.pose[0, None, 0:2], batch.half_m, batch.pose[0, None, 2])
+        closest = min(closest, float(d[0]))
+    return closest
+
+
+def test_pedestrians_keep_clear_of_a_standing_vehicle_and_of_a_moving_ones_path() -> None:
+    r = NavEnvConfig().pedestrian_radius_m
+    # decision 64: the seed's people are repelled by the vehicle (the plant's force and range)
+    assert _walker_toward_vehicle(15.0, 0.0) > r + 0.4
+    # anticipation: a vehicle driving at the person is given room too, not only where it stands now
+    assert _walker_toward_vehicle(15.0, 0.5) > r
+    # and without the repulsion the same person walks into it (what nav-env/2's weak push let happen)
+    assert _walker_toward_vehicle(0.0, 0.0) < r

@@ -21,6 +21,7 @@ from interfaces.config_loading import ConfigError
 from interfaces.transport import SIM_EPOCH_UTC
 from interfaces.vehicle import load_vehicle
 from interfaces.zenoh_transport import ZenohTransport, free_loopback_endpoint, open_session
+from onboard.nav_guard import GuardConfig
 from onboard.nav_node import NAV_POLICY_INFO_TYPE, POLICY_PERIOD_US, NavigationConfig, NavNode, Policy
 from onboard.nav_policy import (
     ActionLimits,
@@ -36,6 +37,7 @@ from onboard.nav_policy import (
     save_policy,
 )
 from onboard.route_follower import RouteFollower, Waypoint
+from onboard.static_map import StaticMap
 from onboard.vehicle_computer import OnboardComputer, OnboardConfig
 
 REPO = Path(__file__).resolve().parents[2]
@@ -123,6 +125,68 @@ def test_the_residual_variant_corrects_the_followers_twist(tmp_path: Path) -> No
     save_policy(weights, actor, act, {"note": "zero"})
     zero = NavNode(NavigationConfig(mode="policy", weights=weights), SPEC)
     np.testing.assert_allclose(zero.command(0, scan(), POSE, VELOCITY, GOAL, STOP, base), base, atol=1e-12)
+
+
+def _zero_residual(tmp_path: Path) -> Path:
+    """A residual policy that adds nothing: the hybrid's twist is the follower's, then the guard's."""
+    act = action_limits("residual", SPEC.limits)
+    torch.manual_seed(0)
+    actor = Actor(act.act_dim, obs_dim=obs_dim("residual"))
+    actor.zero_mean_output()
+    weights = tmp_path / "zero_residual.pt"
+    save_policy(weights, actor, act, {"note": "zero"})
+    return weights
+
+
+def _person_ahead(distance_m: float) -> list[float | None]:
+    """A person straight ahead, on the two beams either side of body x; nothing else in range."""
+    beams = np.asarray(SPEC.scanner.beam_angles_rad())
+    ranges: list[float | None] = [None] * len(beams)
+    for i in np.argsort(np.abs(beams))[:2]:
+        ranges[int(i)] = distance_m / math.cos(float(beams[i]))
+    return ranges
+
+
+def test_the_hybrid_is_guarded_and_its_choices_counted(tmp_path: Path) -> None:
+    weights = _zero_residual(tmp_path)
+    site = StaticMap([], (20.0, 20.0))  # an empty floor: the returns ahead are nobody the map explains
+    pose, velocity, goal, stop = (10.0, 10.0, 0.0), (0.8, 0.0, 0.0), (15.0, 10.0), (18.0, 10.0)
+    base = (0.8, 0.0, 0.0)
+    node = NavNode(NavigationConfig(mode="policy", weights=weights), SPEC, static_map=site)
+    assert node.guard is not None
+    sent = [node.command(k * NAV_PERIOD_US, _person_ahead(1.2), pose, velocity, goal, stop, base) for k in range(6)]
+    # 1.2 m ahead at 0.8 m/s: the proposal would not stop in time; the guard's twist is held between decisions
+    assert all(math.hypot(vx, vy) < 0.5 or abs(vy) > 0.1 for vx, vy, _ in sent)
+    assert sent[0] == sent[1] and node.decisions == 3
+    summary = node.summary()["guard"]
+    assert summary["steps"] == 3 and summary["replaced"] == 3
+    assert sum(summary["choices"].values()) == 3 and summary["choices"]["proposal"] == 0
+    refs = {r.reference_key: r.reference_value for r in node.information().info_references}
+    assert refs["guardSteps"] == "3" and refs["guardReplaced"] == "3"
+    # a clear floor: the proposal passes unchanged, counted as kept
+    node.reset()
+    clear = node.command(10 * POLICY_PERIOD_US, [None] * SPEC.scanner.beam_count, pose, velocity, goal, stop, base)
+    np.testing.assert_allclose(clear, base, atol=1e-12)
+    assert node.summary()["guard"]["choices"]["proposal"] == 1
+    # the handover to the follower at the stop node is not guarded (the follower brings the vehicle to rest)
+    near_stop = (17.8, 10.0, 0.0)
+    assert node.command(11 * POLICY_PERIOD_US, _person_ahead(1.2), near_stop, velocity, goal, stop, base) == base
+    assert node.summary()["guard"]["steps"] == 4
+
+
+def test_without_a_site_map_or_with_the_guard_off_the_hybrid_drives_unguarded(tmp_path: Path) -> None:
+    weights = _zero_residual(tmp_path)
+    pose, velocity, goal, stop = (10.0, 10.0, 0.0), (0.8, 0.0, 0.0), (15.0, 10.0), (18.0, 10.0)
+    for node in (NavNode(NavigationConfig(mode="policy", weights=weights), SPEC),
+                 NavNode(NavigationConfig(mode="policy", weights=weights), SPEC,
+                         static_map=StaticMap([], (20.0, 20.0)), guard=None)):
+        assert node.guard is None and node.summary()["guard"] is None
+        sent = node.command(0, _person_ahead(1.2), pose, velocity, goal, stop, (0.8, 0.0, 0.0))
+        np.testing.assert_allclose(sent, (0.8, 0.0, 0.0), atol=1e-12)
+    # the holonomic variant has no guard, map or not (the guard is the hybrid's)
+    holo = NavNode(NavigationConfig(mode="policy", weights=WEIGHTS), SPEC, static_map=StaticMap([], (20.0, 20.0)),
+                   guard=GuardConfig())
+    assert holo.guard is None
 
 
 def test_decisions_at_10_hz_hold_the_twist_between() -> None:
