@@ -236,13 +236,13 @@ class _LockstepLiveliness:
 class LockstepTransport:
     """The `Transport` of one bench component (one Zenoh session) under lockstep delivery."""
 
-    def __init__(self, session: zenoh.Session, ledger: LockstepLedger) -> None:
+    def __init__(self, session: zenoh.Session, ledger: LockstepLedger, threaded_sends: bool = False) -> None:
         if ledger.latency_us < 1:
             raise ValueError("lockstep delivery needs a latency of at least 1 us: a message cannot be due "
                              "at the instant it is sent")
         self.session = session
         self.ledger = ledger
-        self.sender = Sender(str(session.zid()))
+        self.sender = Sender(str(session.zid()), threaded=threaded_sends)  # inline by default: ZenohTransport
         self._outlets: dict[str, _LockstepOutlet] = {}
         self._subscriptions: list[_LockstepInbox | _LockstepLiveliness] = []
 

@@ -83,8 +83,11 @@ class Sender:
     thread starts with the first message and ends after `SENDER_IDLE_S` without one, so a transport
     whose session was closed without `close()` leaves no thread behind."""
 
-    def __init__(self, name: str, capacity: int = SEND_QUEUE_CAPACITY, idle_s: float = SENDER_IDLE_S) -> None:
+    def __init__(self, name: str, capacity: int = SEND_QUEUE_CAPACITY, idle_s: float = SENDER_IDLE_S,
+                 threaded: bool = True) -> None:
         self.name = name
+        # threaded=False puts on the caller's thread, in submit, with the same counting and close rules.
+        self.threaded = threaded
         self.capacity = capacity
         self.idle_s = idle_s
         self.stats = SenderStats()
@@ -100,6 +103,16 @@ class Sender:
         with self._cv:
             if self._closed:
                 raise RuntimeError(f"sender {self.name!r} is closed")
+            if not self.threaded:
+                self.stats.queued += 1
+                try:
+                    publisher.put(payload, attachment=attachment)
+                    self.stats.sent += 1
+                except zenoh.ZError as error:  # the session was closed: counted, as on the thread
+                    self.stats.failed += 1
+                    if self.first_error is None:
+                        self.first_error = error
+                return
             if len(self._pending) >= self.capacity:
                 self.stats.overflows += 1
                 raise SendQueueFullError(
@@ -236,11 +249,13 @@ class _ZenohOutlet:
 
 
 class ZenohTransport:
-    """The real-time `Transport`: messages are delivered as they arrive."""
+    """The real-time `Transport`: messages are delivered as they arrive. Puts are made on the caller's
+    thread unless `threaded_sends` (decision 65: on 2 cores the sender thread's GIL hand-overs cost the
+    onboard cycle more wall-clock time than the put it takes off it)."""
 
-    def __init__(self, session: zenoh.Session) -> None:
+    def __init__(self, session: zenoh.Session, threaded_sends: bool = False) -> None:
         self.session = session
-        self.sender = Sender(str(session.zid()))
+        self.sender = Sender(str(session.zid()), threaded=threaded_sends)
         self._outlets: dict[str, _ZenohOutlet] = {}
 
     def publisher(self, key: str) -> _ZenohOutlet:

@@ -20,8 +20,9 @@ def bench() -> Iterator[tuple[LockstepLedger, LockstepTransport, LockstepTranspo
     clock = SimClock()
     ledger = LockstepLedger(clock, latency_us=5_000, timeout_s=5.0)
     endpoint = free_loopback_endpoint()
-    fleet = LockstepTransport(open_session(listen=[endpoint]), ledger)
-    agvs = [LockstepTransport(open_session(listen=[free_loopback_endpoint()], connect=[endpoint]), ledger)
+    fleet = LockstepTransport(open_session(listen=[endpoint]), ledger, threaded_sends=True)
+    agvs = [LockstepTransport(open_session(listen=[free_loopback_endpoint()], connect=[endpoint]), ledger,
+                              threaded_sends=True)
             for _ in range(2)]
     yield ledger, fleet, agvs[0], agvs[1]
     for t in (*agvs, fleet):

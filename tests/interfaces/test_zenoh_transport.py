@@ -25,8 +25,8 @@ KEY = "test/sender/agv1/state"
 def pair() -> Iterator[tuple[ZenohTransport, ZenohTransport]]:
     """A publishing and a subscribing transport, each on its own session, connected over loopback."""
     endpoint = free_loopback_endpoint()
-    receiver = ZenohTransport(open_session(listen=[endpoint]))
-    sender = ZenohTransport(open_session(listen=[free_loopback_endpoint()], connect=[endpoint]))
+    receiver = ZenohTransport(open_session(listen=[endpoint]), threaded_sends=True)
+    sender = ZenohTransport(open_session(listen=[free_loopback_endpoint()], connect=[endpoint]), threaded_sends=True)
     yield sender, receiver
     for t in (sender, receiver):
         if not t.session.is_closed():

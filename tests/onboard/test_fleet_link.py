@@ -291,7 +291,7 @@ def test_malformed_and_misaddressed_messages_are_rejected_with_reasons(rig: Rig)
 
 
 def test_a_full_send_queue_drops_and_counts_instead_of_stopping_the_cycle(rig: Rig) -> None:
-    transport = ZenohTransport(rig.vehicle_session)
+    transport = ZenohTransport(rig.vehicle_session, threaded_sends=True)
     link = FleetLink(transport, rig.clock, MANUFACTURER, "mx1-full")
     transport.sender.capacity = 2
     with transport.sender.paused():  # Zenoh takes nothing
