@@ -17,12 +17,14 @@ from __future__ import annotations
 
 import datetime as dt
 import gc
+import json
 import logging
 import os
 import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Literal
 
 import can
@@ -308,6 +310,13 @@ def set_realtime_priority(priority: int) -> str:
         log.warning("SCHED_FIFO %d refused (%s): running at normal priority", priority, exc)
         return f"normal (SCHED_FIFO {priority} refused: {exc})"
     return f"SCHED_FIFO {priority}"
+
+
+def write_summary(path: Path, summary: dict[str, Any]) -> dict[str, Any]:
+    """A real-time process's run summary as JSON at `path` (the bench and `agv profile` read it)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(summary, indent=1), encoding="utf-8")
+    return summary
 
 
 def freeze_heap() -> None:

@@ -11,7 +11,6 @@ fields and `can_bus` (where the interface reports one), `timing.onboard_rate_gro
 
 from __future__ import annotations
 
-import json
 import logging
 import threading
 import time
@@ -30,6 +29,7 @@ from hil.realtime import (
     RealtimeScheduler,
     freeze_heap,
     open_realtime_session,
+    write_summary,
 )
 from hil.realtime_plant import agv_channel, parse_can
 from hil.scenario import Scenario
@@ -148,10 +148,7 @@ class OnboardProcess:
         }
 
     def write_summary(self, path: Path) -> dict[str, Any]:
-        summary = self.summary()
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(summary, indent=1), encoding="utf-8")
-        return summary
+        return write_summary(path, self.summary())
 
     def close(self) -> None:
         recorder, self.recorder = getattr(self, "recorder", None), None

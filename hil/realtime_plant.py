@@ -13,7 +13,6 @@ tasks are submitted to the fleet manager too (from a helper thread: a submission
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import queue
@@ -32,7 +31,15 @@ from firmware_sim.swap_station import StationVehicle, SwapStation
 from firmware_sim.vehicle_firmware import VehicleFirmware
 from fleet_manager import daemon
 from hil.mcap_log import McapRecorder
-from hil.realtime import DEFAULT_SPIN_US, PLANT_PHASE_US, RealtimeClock, RealtimeScheduler, SendTimeGate, freeze_heap
+from hil.realtime import (
+    DEFAULT_SPIN_US,
+    PLANT_PHASE_US,
+    RealtimeClock,
+    RealtimeScheduler,
+    SendTimeGate,
+    freeze_heap,
+    write_summary,
+)
 from hil.scenario import Scenario, build_swap_stations
 from interfaces import rates
 from interfaces.can.tcp_bus import HubProcess, parse_channel
@@ -237,10 +244,7 @@ class PlantServer:
         }
 
     def write_summary(self, path: Path) -> dict[str, Any]:
-        summary = self.summary()
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(summary, indent=1), encoding="utf-8")
-        return summary
+        return write_summary(path, self.summary())
 
     def close(self) -> None:
         recorder, self.recorder = getattr(self, "recorder", None), None
