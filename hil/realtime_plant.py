@@ -17,6 +17,7 @@ import logging
 import math
 import queue
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +25,7 @@ from typing import Any
 
 import can
 import numpy as np
+import zenoh
 
 from firmware_sim.pedestrians import Crowd
 from firmware_sim.plant import Plant
@@ -164,7 +166,15 @@ class PlantServer:
         assert self.fleet_endpoint is not None
         # A client session: it reaches the fleet manager through its endpoint whether that is the manager's
         # own (a peer) or a router's (a router forwards between its clients and peers, not peer to peer).
-        session = open_session(connect=[self.fleet_endpoint], mode="client")
+        deadline = time.monotonic() + SUBMIT_TIMEOUT_S
+        while True:  # the fleet manager (or its router) may still be starting: retry until the deadline
+            try:
+                session = open_session(connect=[self.fleet_endpoint], mode="client")
+                break
+            except zenoh.ZError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.2)
         try:
             while (item := self._submissions.get()) is not None:
                 try:
