@@ -15,6 +15,7 @@ import logging
 import threading
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -63,7 +64,8 @@ class OnboardProcess:
     def __init__(self, scenario: Scenario, agv_id: str, can_spec: str, zenoh_connect: Sequence[str],
                  zenoh_listen: Sequence[str] = (), *, spin_us: int = DEFAULT_SPIN_US,
                  phase_us: int = ONBOARD_PHASE_US, zenoh_mode: str = "peer",
-                 can_wait_s: float = CAN_CONNECT_WAIT_S, mcap: Path | None = None) -> None:
+                 can_wait_s: float = CAN_CONNECT_WAIT_S, mcap: Path | None = None,
+                 nav_decision: str = "process") -> None:
         placements = {p.serial_number: p for p in scenario.agvs}
         if agv_id not in placements:
             raise ValueError(f"scenario {scenario.name!r} has no AGV {agv_id!r} (it has {', '.join(placements)})")
@@ -84,10 +86,12 @@ class OnboardProcess:
                 self.recorder.recording = False  # from the first release on (_flush_bus)
                 self.bus = self.recorder.wrap_bus(agv_id, self.bus, "onboard")
                 transport = self.recorder.wrap_realtime_transport(transport, agv_id)
-            self.computer = OnboardComputer(scenario.vehicle, onboard_config(scenario, placements[agv_id]), self.bus,
-                                            transport, self.clock)
+            config = onboard_config(scenario, placements[agv_id])
+            # The navigation policy decides in its own process here (onboard/nav_decision.py, decision 67): in the
+            # wheel loop's thread its decision (p99 4.4 ms) made the wheel loop's overruns.
+            config = replace(config, navigation=replace(config.navigation, decision=nav_decision))
+            self.computer = OnboardComputer(scenario.vehicle, config, self.bus, transport, self.clock)
             if self.recorder is not None:
-                config = self.computer.config
                 self.recorder.watch_zenoh(self.session, [topic_key(config.manufacturer, agv_id, t)
                                                          for t in (Topic.ORDER, Topic.INSTANT_ACTIONS)], agv_id)
         except BaseException:

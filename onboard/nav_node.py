@@ -25,6 +25,12 @@ The twist goes to the motion layer in place of the follower's (`OnboardComputer.
 supervisor's reaction and the scanner's fields act below it, in `OnboardComputer.motion`, as for the
 follower.
 
+Where the decision runs (`NavigationConfig.decision`, `onboard/nav_decision.py`, decision 67): "inline", in
+this cycle, the lockstep bench's deterministic mode; or "process", in a decision process one real-time
+priority below the wheel loop's: the request goes out at the slot's first cycle, and the result drives from
+the first cycle that finds it in (the next one, 50 ms later), held until the next result. The real-time
+`agv onboard run` uses "process".
+
 torch is imported when a policy is loaded, not with this module: the follower (the default) runs in
 processes that never pay torch's import (~1.5 s, some 300 MB).
 """
@@ -36,36 +42,32 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from types import ModuleType
-from typing import TYPE_CHECKING, Any, Protocol, cast
+from typing import Any
 
-import numpy as np
-import numpy.typing as npt
-
-from interfaces import rates
 from interfaces.vda5050 import ErrorReference, InfoLevel, Information
 from interfaces.vehicle import VehicleSpec
-from onboard.nav_guard import GUARD_CHOICES, GuardConfig, NavGuard, choice_name
-from onboard.protective_field import FieldState, ProtectiveField
+from onboard.nav_decision import (
+    DECISION_MODES,
+    GUARD_ACTUATION_DELAY_S,
+    POLICY_PERIOD_US,
+    DecisionMaker,
+    DecisionProcess,
+    DecisionRequest,
+    DecisionResult,
+    Policy,
+    Twist,
+)
+from onboard.nav_guard import GUARD_CHOICES, GuardConfig, NavGuard
 from onboard.static_map import StaticMap
 from onboard.timing import LogHistogram
 
-if TYPE_CHECKING:
-    from onboard.nav_policy import ActionLimits, Variant
+__all__ = ["DEFAULT_BUDGET_MS", "DEFAULT_HANDOVER_M", "GUARD_ACTUATION_DELAY_S", "NAV_MODES", "NAV_POLICY_INFO_TYPE",
+           "POLICY_PERIOD_US", "NavNode", "NavigationConfig", "Policy"]
 
 NAV_MODES = ("follower", "policy")
 DEFAULT_BUDGET_MS = 100.0  # issue 5: the hard budget of one decision
 DEFAULT_HANDOVER_M = 0.5  # the follower brings the vehicle to rest at the leg's stop node
-POLICY_PERIOD_US = 2 * rates.RATES["navigation"].period_us  # 10 Hz: every second navigation cycle
-if POLICY_PERIOD_US != 100_000:
-    raise AssertionError(f"the navigation policy runs at 10 Hz, every second navigation cycle; the navigation "
-                         f"group's period is now {rates.RATES['navigation'].period_us} us")
 NAV_POLICY_INFO_TYPE = "navigationPolicy"  # state.information: inferences, misses, latency
-# The command's actuation delay the guard's rollout assumes: the twist decided now is held for one decision,
-# as the fast environment's one step of delay (learning/nav_env.py, actuation_delay_steps = 1).
-GUARD_ACTUATION_DELAY_S = POLICY_PERIOD_US / 1e6
-
-Twist = tuple[float, float, float]
 
 
 @dataclass(frozen=True)
@@ -77,6 +79,7 @@ class NavigationConfig:
     budget_ms: float = DEFAULT_BUDGET_MS
     variant: str | None = None  # when given, the weights file must be of this variant
     handover_m: float = DEFAULT_HANDOVER_M
+    decision: str = "inline"  # where a decision runs: "inline" (lockstep) or "process" (real time; nav_decision)
 
     def __post_init__(self) -> None:
         if self.mode not in NAV_MODES:
@@ -87,22 +90,8 @@ class NavigationConfig:
             raise ValueError(f"navigation budget_ms must be positive, got {self.budget_ms}")
         if not (math.isfinite(self.handover_m) and self.handover_m >= 0.0):
             raise ValueError(f"navigation handover_m must be >= 0, got {self.handover_m}")
-
-
-class Policy(Protocol):
-    """What the node needs of a loaded policy (`nav_policy.NavPolicy`)."""
-
-    act: ActionLimits
-
-    def twist(self, obs: npt.NDArray[np.float32]) -> npt.NDArray[np.float64]: ...
-
-
-def _nav_policy() -> ModuleType:
-    """nav_policy (and torch with it), imported when a policy is loaded: the follower-only onboard, the
-    default, never pays torch's import."""
-    from onboard import nav_policy  # noqa: PLC0415  # deliberately lazy: see the module docstring
-
-    return nav_policy
+        if self.decision not in DECISION_MODES:
+            raise ValueError(f"navigation decision {self.decision!r}: expected one of {DECISION_MODES}")
 
 
 class NavNode:
@@ -111,56 +100,47 @@ class NavNode:
     def __init__(self, config: NavigationConfig, spec: VehicleSpec, policy: Policy | None = None,
                  clock_ns: Callable[[], int] = time.perf_counter_ns, static_map: StaticMap | None = None,
                  guard: GuardConfig | None = GuardConfig()) -> None:  # noqa: B008  # frozen: shared safely
-        """policy: an already loaded policy (tests inject slow or failing ones); None loads
-        `config.weights`, so a missing, corrupt or mis-shaped file fails here, before the first cycle.
+        """policy: an already loaded policy (tests inject slow or failing ones; inline decisions only); None
+        loads `config.weights`, so a missing, corrupt or mis-shaped file fails here, before the first cycle.
         static_map: the site's (the guard needs it); guard: the residual variant's guard (None: none)."""
         if config.mode != "policy":
             raise ValueError(f"NavNode runs the policy; navigation mode is {config.mode!r}")
-        nav_policy = _nav_policy()
-        nav_policy.torch.set_num_threads(1)  # once, at start: the budget is for one core, not a contended pool
-        self._inference_mode = nav_policy.torch.inference_mode
-        self._build_observation = nav_policy.build_observation
         self.config = config
-        self.scanner = spec.scanner
-        if policy is None:
-            if config.variant is not None and config.variant not in nav_policy.VARIANTS:
-                raise nav_policy.PolicyLoadError(f"navigation policy weights {config.weights}: variant "
-                                                 f"{config.variant!r} is not one of {nav_policy.VARIANTS}")
+        self.spec = spec
+        self.guard_config = guard
+        self._maker: DecisionMaker | None = None
+        self._process: DecisionProcess | None = None
+        if config.decision == "process":
+            if policy is not None:
+                raise ValueError("a decision process loads its policy from the weights file; pass none")
             assert config.weights is not None  # NavigationConfig requires it for mode "policy"
-            # Every problem with the file (missing, corrupt, wrong shape or variant) is a PolicyLoadError here.
-            policy = nav_policy.load_policy(config.weights, spec.limits, cast("Variant | None", config.variant))
-        self.policy = policy
-        variant = self.policy.act.variant
-        if variant not in ("holonomic", "differential", "residual"):
-            # A variant that needs other inputs than these must be wired here before it can drive.
-            raise ValueError(f"navigation policy {config.weights}: variant {variant!r} is not supported onboard "
-                             f"(holonomic, differential and residual are)")
-        self._build_residual_observations = nav_policy.build_residual_observations
-        if spec.scanner.beam_count != nav_policy.BEAM_COUNT:
-            raise ValueError(f"navigation policy {config.weights}: trained on {nav_policy.BEAM_COUNT} beams, the "
-                             f"vehicle's scanner has {spec.scanner.beam_count}")
-        self._clock_ns = clock_ns
+            self._process = DecisionProcess(config.weights, config.budget_ms, spec, config.variant, guard)
+            self._variant = self._process.variant
+        else:
+            self._maker = DecisionMaker(config.weights, config.budget_ms, spec, policy, config.variant, clock_ns, guard)
+            self._variant = self._maker.variant
         self._budget_ns = round(config.budget_ms * 1e6)
         self._slot: int | None = None  # the 100 ms slot of the last decision
-        self._held: Twist | None = None  # the policy's twist of this slot; None: the follower drives it
+        self._held: Twist | None = None  # the policy's twist in effect; None: the follower drives
         self._previous_command: Twist = (0.0, 0.0, 0.0)
         self._last_decision_us: int | None = None
+        self._generation = 0  # counts resets: a decision of a new generation starts the guard's tracks afresh
+        self._job = 0
+        self._sent_ns: int | None = None  # process: when the job in flight was sent (time.monotonic_ns)
         self.cycles = 0  # navigation cycles the node was asked for a twist
         self.decisions = 0  # 10 Hz slots decided
         self.inferences = 0  # policy calls that returned (in budget or not)
         self.budget_misses = 0
         self.exceptions = 0
         self.follower_decisions = 0  # decisions left to the follower by design: no scan yet, or the handover
+        self.busy_slots = 0  # process: slots whose decision could not start, the previous one still running
         self.last_exception: str | None = None
         self.min_decision_interval_us: int | None = None
-        self.latency_ns = LogHistogram()
+        self.latency_ns = LogHistogram()  # observation + forward pass
+        self.response_ns = LogHistogram()  # process: request sent -> result in (the decision, guard included)
         # Told each inference's time and whether it met the budget (an MCAP recorder, hil/mcap_log.py).
         self.inference_hook: Callable[[int, bool], None] | None = None
-        self.spec = spec
-        self.guard_config = guard
-        self.guard: NavGuard | None = None
-        self._field = ProtectiveField(spec.safety, spec.chassis, spec.scanner, spec.limits.max_speed_m_s)
-        self._mount = (spec.scanner.mount_x_m, spec.scanner.mount_y_m)
+        self.guarded = False
         self.guard_steps = 0  # decisions the guard saw
         self.guard_replaced = 0  # ... where it changed the proposal
         self.guard_choices = dict.fromkeys(GUARD_CHOICES, 0)
@@ -173,37 +153,60 @@ class NavNode:
 
     def use_site_map(self, static_map: StaticMap | None) -> None:
         """The site's map for the guard (the residual variant's; None: no guard)."""
-        if static_map is None or self.guard_config is None or self.policy.act.variant != "residual":
-            self.guard = None
-            return
-        spec = self.spec
-        half = np.array([spec.chassis.length_m / 2, spec.chassis.width_m / 2])
-        self.guard = NavGuard(self.guard_config, static_map, np.asarray(spec.scanner.beam_angles_rad()), half,
-                              spec.limits, spec.safety, POLICY_PERIOD_US / 1e6, GUARD_ACTUATION_DELAY_S)
+        if self._process is not None:
+            self.guarded = self._process.use_site_map(static_map)
+        else:
+            assert self._maker is not None
+            self.guarded = self._maker.use_site_map(static_map)
+
+    @property
+    def policy(self) -> Policy:
+        """The loaded policy (inline decisions; a decision process holds its own)."""
+        if self._maker is None:
+            raise AttributeError("the policy is loaded in the decision process")
+        return self._maker.policy
+
+    @policy.setter
+    def policy(self, policy: Policy) -> None:
+        if self._maker is None:
+            raise AttributeError("the policy is loaded in the decision process")
+        self._maker.policy = policy
+
+    @property
+    def guard(self) -> NavGuard | None:
+        """The guard of inline decisions (None: none runs, or it runs in the decision process)."""
+        return None if self._maker is None else self._maker.guard
 
     @property
     def variant(self) -> str:
-        return str(self.policy.act.variant)
+        return self._variant
+
+    @property
+    def decision_pid(self) -> int | None:
+        """The decision process's pid (None: decisions run inline)."""
+        return None if self._process is None else self._process.pid
+
+    def decision_ready(self, timeout_s: float = 0.0) -> bool:
+        """Whether the next cycle finds the decision in flight answered (inline decisions: always); waits up to
+        `timeout_s` for it (tests, and a caller that would rather wait than hand a cycle to the follower)."""
+        return self._process is None or self._process.wait(timeout_s)
 
     def reset(self) -> None:
         """No route to drive (standing, paused, stopped): the next decision starts afresh, from rest."""
         self._slot = None
         self._held = None
         self._previous_command = (0.0, 0.0, 0.0)
-        if self.guard is not None:
-            self.guard.reset()
+        self._generation += 1
         self._guard_scan = None
 
     def observation(self, ranges_m: Sequence[float | None], pose: Twist, velocity_body: Twist,
-                    goal_xy_m: tuple[float, float], follower_twist: Twist) -> npt.NDArray[np.float32]:
+                    goal_xy_m: tuple[float, float], follower_twist: Twist) -> Any:
         """The observation of the next decision (the layout is nav_policy's); the residual variant's also
         holds the follower's twist, to which its action is a correction."""
-        act = self.policy.act
-        obs = self._build_observation(ranges_m, pose, velocity_body, goal_xy_m, self._previous_command,
-                                      self.scanner, act)
-        if act.variant == "residual":
-            obs = self._build_residual_observations(obs, np.array(follower_twist), act)[0]
-        return np.asarray(obs, dtype=np.float32)
+        if self._maker is None:
+            raise AttributeError("observations are built in the decision process")
+        return self._maker.observation(ranges_m, pose, velocity_body, goal_xy_m, self._previous_command,
+                                       follower_twist)
 
     def command(self, now_us: int, ranges_m: Sequence[float | None] | None, pose: Twist, velocity_body: Twist,
                 goal_xy_m: tuple[float, float], stop_xy_m: tuple[float, float], follower_twist: Twist,
@@ -212,86 +215,112 @@ class NavNode:
         `follower_twist` where the follower drives. ranges_m: the newest complete scan (None: none yet);
         goal_xy_m: the next route node; stop_xy_m: the leg's last node; speed_limit_m_s: the edge's."""
         self.cycles += 1
+        if self._process is not None:
+            self._collect()
         slot = now_us // POLICY_PERIOD_US
-        if slot == self._slot:
-            return follower_twist if self._held is None else self._capped(self._held, speed_limit_m_s)
-        self._slot = slot
+        new_slot = slot != self._slot
+        if new_slot:
+            self._slot = slot
+            self._start_decision(now_us, ranges_m, pose, velocity_body, goal_xy_m, stop_xy_m, follower_twist)
+        twist = follower_twist if self._held is None else self._capped(self._held, speed_limit_m_s)
+        if new_slot or self._process is not None:
+            self._previous_command = twist  # the twist sent at this decision (process: since the last request)
+        return twist
+
+    def _start_decision(self, now_us: int, ranges_m: Sequence[float | None] | None, pose: Twist,
+                        velocity_body: Twist, goal_xy_m: tuple[float, float], stop_xy_m: tuple[float, float],
+                        follower_twist: Twist) -> None:
         self.decisions += 1
         if self._last_decision_us is not None:
             interval = now_us - self._last_decision_us
             if self.min_decision_interval_us is None or interval < self.min_decision_interval_us:
                 self.min_decision_interval_us = interval
         self._last_decision_us = now_us
-        self._held = None
         if ranges_m is None or math.dist(pose[:2], stop_xy_m) < self.config.handover_m:
             self.follower_decisions += 1
-        else:
-            self._held = self._decide(ranges_m, pose, velocity_body, goal_xy_m, follower_twist)
-            if self.guard is not None:
-                proposal = follower_twist if self._held is None else self._held
-                guarded = self._guarded(proposal, ranges_m, pose, velocity_body, goal_xy_m, stop_xy_m)
-                if guarded is not None:
-                    self._held = guarded
-        twist = follower_twist if self._held is None else self._capped(self._held, speed_limit_m_s)
-        self._previous_command = twist
-        return twist
+            self._held = None
+            self._job += 1  # a result still in flight is for an older decision: it is not used
+            return
+        repeated = False
+        if self.guarded:
+            repeated = ranges_m is self._guard_scan  # tracked as if a new scan: its objects' velocities are underrated
+            self.guard_repeated_scans += int(repeated)
+            self._guard_scan = ranges_m
+        self._job += 1
+        req = DecisionRequest(self._job, self._generation, tuple(ranges_m), pose, velocity_body, goal_xy_m, stop_xy_m,
+                              follower_twist, self._previous_command, repeated)
+        if self._maker is not None:
+            result = self._maker.decide(req)
+            self._account(result, result.in_budget)
+            self._held = result.twist
+            return
+        process = self._process
+        assert process is not None
+        if process.failure is not None:
+            self._fail(process.failure)
+            return
+        if process.in_flight is not None:
+            # The previous decision is still running a whole slot later: past any budget up to 100 ms. The
+            # follower drives until a decision is in again; its result, when it comes, is counted and dropped.
+            self.busy_slots += 1
+            self._held = None
+            return
+        if not process.submit(req):
+            self._fail(process.failure or "the decision process refused the request")
+            return
+        self._sent_ns = time.monotonic_ns()
 
-    def _decide(self, ranges_m: Sequence[float | None], pose: Twist, velocity_body: Twist,
-                goal_xy_m: tuple[float, float], follower_twist: Twist) -> Twist | None:
-        """The policy's twist, or None (fallback) past the budget or on an exception."""
-        start_ns = self._clock_ns()
-        try:
-            obs = self.observation(ranges_m, pose, velocity_body, goal_xy_m, follower_twist)
-            with self._inference_mode():
-                out = np.asarray(self.policy.twist(obs), dtype=np.float64).reshape(-1)
-            if out.shape != (3,) or not np.isfinite(out).all():
-                raise ValueError(f"the policy returned {out!r}, not a finite twist (vx, vy, yaw rate)")
-        except Exception as exc:  # any failure of the learned part leaves the vehicle to the follower
+    def _collect(self) -> None:
+        """Process decisions: take a result that is in; hand over to the follower if one is overdue."""
+        process = self._process
+        assert process is not None
+        result = process.poll()
+        if result is None:
+            if process.failure is not None:
+                self._held = None
+            elif (process.in_flight is not None and self._sent_ns is not None
+                  and time.monotonic_ns() - self._sent_ns > self._budget_ns):
+                self._held = None  # overdue: the follower drives meanwhile
+            return
+        sent_ns = self._sent_ns if self._sent_ns is not None else result.finished_ns
+        response_ns = result.finished_ns - sent_ns
+        self.response_ns.record(response_ns)
+        in_time = response_ns <= self._budget_ns
+        self._account(result, result.in_budget and in_time)
+        if result.job != self._job:
+            return  # superseded by a reset or a follower's decision meanwhile
+        self._held = result.twist if in_time else None
+
+    def _fail(self, why: str) -> None:
+        self.exceptions += 1
+        self.last_exception = why[:200]
+        self._held = None
+
+    def _account(self, result: DecisionResult, in_budget: bool) -> None:
+        """The counters of one decision's result (the main thread's: the MCAP hook writes from it)."""
+        if result.inference_ns is not None:
+            self.inferences += 1
+            self.latency_ns.record(result.inference_ns)
+            if self.inference_hook is not None:
+                self.inference_hook(result.inference_ns, in_budget)
+            if not in_budget:
+                self.budget_misses += 1
+        if result.exception is not None:
             self.exceptions += 1
-            self.last_exception = f"{type(exc).__name__}: {exc}"[:200]
-            return None
-        elapsed_ns = self._clock_ns() - start_ns
-        self.inferences += 1
-        self.latency_ns.record(elapsed_ns)
-        if self.inference_hook is not None:
-            self.inference_hook(elapsed_ns, elapsed_ns <= self._budget_ns)
-        if elapsed_ns > self._budget_ns:
-            self.budget_misses += 1
-            return None
-        return float(out[0]), float(out[1]), float(out[2])
+            self.last_exception = result.exception
+        g = result.guard
+        if g is not None:
+            self.guard_steps += 1
+            self.guard_warnings += int(g.warned)
+            self.guard_backoffs = g.backoffs
+            self.guard_choices[g.choice] += 1
+            if not g.kept:
+                self.guard_replaced += 1
 
-    def _guarded(self, proposal: Twist, ranges_m: Sequence[float | None], pose: Twist, velocity_body: Twist,
-                 goal_xy_m: tuple[float, float], stop_xy_m: tuple[float, float]) -> Twist | None:
-        """The guard's twist for this decision, or None where it keeps the proposal."""
-        guard = self.guard
-        assert guard is not None
-        if ranges_m is self._guard_scan:
-            self.guard_repeated_scans += 1  # tracked as if a new scan: its objects' velocities are underrated
-        self._guard_scan = ranges_m
-        ranges = np.array([[math.nan if r is None else r for r in ranges_m]], dtype=np.float64)
-        x, y, yaw = pose
-        c, s = math.cos(yaw), math.sin(yaw)
-        scan_pose = np.array([[x + c * self._mount[0] - s * self._mount[1], y + s * self._mount[0] + c * self._mount[1],
-                               yaw]])
-
-        def lane_blocked(twists: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
-            # The supervisor's protective field on the candidate: what it would stop would stand the vehicle still.
-            tw = twists[0]
-            verdict = self._field.evaluate(ranges_m, velocity_body, (float(tw[0]), float(tw[1]), float(tw[2])))
-            return np.array([verdict.state is FieldState.PROTECTIVE])
-
-        out = guard(np.array([pose]), np.array([velocity_body]), np.array([goal_xy_m]), np.array([stop_xy_m]),
-                    np.array([proposal]), ranges, lane_blocked, scan_pose)
-        self.guard_steps += 1
-        self.guard_warnings += int(guard.last_warned[0])
-        self.guard_backoffs = guard.backoffs
-        kept = bool(guard.last_kept[0])
-        self.guard_choices[choice_name(int(guard.last_choice[0]), kept, bool(guard.last_warned[0]),
-                                       bool(guard.last_backing[0]))] += 1
-        if kept:
-            return None
-        self.guard_replaced += 1
-        return float(out[0, 0]), float(out[0, 1]), float(out[0, 2])
+    def close(self) -> None:
+        """Stop the decision process, if any."""
+        if self._process is not None:
+            self._process.close()
 
     @staticmethod
     def _capped(twist: Twist, speed_limit_m_s: float | None) -> Twist:
@@ -310,9 +339,7 @@ class NavNode:
         return self.budget_misses + self.exceptions
 
     def latency_us(self) -> dict[str, float]:
-        h = self.latency_ns
-        return {"p50": round(h.percentile(50) / 1e3, 2), "p99": round(h.percentile(99) / 1e3, 2),
-                "max": round(h.max / 1e3, 2), "mean": round(h.mean / 1e3, 2)}
+        return _percentiles_us(self.latency_ns)
 
     def summary(self) -> dict[str, Any]:
         """For the run summary (`agvs.*.navigation_policy`); latency and misses are wall-clock figures."""
@@ -324,8 +351,12 @@ class NavNode:
             "last_exception": self.last_exception,
             "min_decision_interval_ms": (None if self.min_decision_interval_us is None
                                          else self.min_decision_interval_us / 1e3),
-            "latency_us": self.latency_us(),
-            "guard": None if self.guard is None else {
+            "latency_us": self.latency_us(), "decision": self.config.decision,
+            **({} if self._process is None else {
+                "decision_process": {"busy_slots": self.busy_slots, "failure": self._process.failure,
+                                     "priority": self._process.priority, "pid": self._process.pid,
+                                     "response_us": _percentiles_us(self.response_ns)}}),
+            "guard": None if not self.guarded else {
                 "steps": self.guard_steps, "replaced": self.guard_replaced, "choices": dict(self.guard_choices),
                 "warnings": self.guard_warnings, "backoffs": self.guard_backoffs,
                 "repeated_scans": self.guard_repeated_scans},
@@ -342,7 +373,7 @@ class NavNode:
             "followerDecisions": self.follower_decisions, "latencyP50Us": lat["p50"], "latencyP99Us": lat["p99"],
             "latencyMaxUs": lat["max"],
         }
-        if self.guard is not None:
+        if self.guarded:
             refs.update({"guardSteps": self.guard_steps, "guardReplaced": self.guard_replaced,
                          "guardWarnings": self.guard_warnings, "guardBackoffs": self.guard_backoffs,
                          **{f"guard{k.capitalize()}": v for k, v in self.guard_choices.items() if k != "proposal"}})
@@ -352,3 +383,8 @@ class NavNode:
                        f"{self.exceptions} exceptions)")
         return Information(NAV_POLICY_INFO_TYPE, InfoLevel.INFO, description,
                            [ErrorReference(key, str(value)) for key, value in refs.items()])
+
+
+def _percentiles_us(h: LogHistogram) -> dict[str, float]:
+    return {"p50": round(h.percentile(50) / 1e3, 2), "p99": round(h.percentile(99) / 1e3, 2),
+            "max": round(h.max / 1e3, 2), "mean": round(h.mean / 1e3, 2)}

@@ -630,6 +630,8 @@ class OnboardComputer:
         if self._online:
             self.link.go_offline()
             self._online = False
+        if self.nav_node is not None:
+            self.nav_node.close()  # its decision process, if any
 
 
 def _waypoint(node: Node) -> Waypoint:

@@ -171,6 +171,9 @@ def _add_realtime_parsers(commands: argparse._SubParsersAction[argparse.Argument
                       "seconds of CLOCK_MONOTONIC, where the plant's is 0 (default 5000: IMU samples arrive first)")
     orun.add_argument("--scenario", type=Path, help="commissioning data: layout, vehicle, start node "
                       "(default: hil/scenarios/default.yaml)")
+    orun.add_argument("--nav-decision", choices=("process", "inline"), default="process",
+                      help="where the navigation policy decides (scenario `navigation: {mode: policy}`): its own "
+                      "process at normal priority (default), or inline in the navigation rate group")
     for p in (pserve, orun):
         p.add_argument("--duration-s", type=float, help="stop after this long (default: until SIGINT/SIGTERM)")
         p.add_argument("--summary", type=Path, help="write the run summary (JSON) here at the end")
@@ -214,7 +217,8 @@ def _realtime(args: argparse.Namespace) -> int:
         from hil.realtime_onboard import OnboardProcess
 
         server = OnboardProcess(scenario, args.agv_id, args.can, args.zenoh, args.zenoh_listen, spin_us=args.spin_us,
-                                phase_us=args.phase_us, zenoh_mode=args.zenoh_mode, mcap=args.mcap)
+                                phase_us=args.phase_us, zenoh_mode=args.zenoh_mode, mcap=args.mcap,
+                                nav_decision=args.nav_decision)
         print(f"agv onboard run: {args.agv_id} on {server.can_spec}, Zenoh {args.zenoh}", flush=True)
     server.priority = priority
     try:

@@ -114,9 +114,12 @@ def _check_run(tmp: Path, fleet_tasks: list[dict[str, object]], drove: bool = Tr
 
 
 @pytest.mark.slow
-def test_plant_onboard_and_fleet_as_three_processes(tmp_path: Path) -> None:
+@pytest.mark.parametrize("navigation", ["follower", "policy"])
+def test_plant_onboard_and_fleet_as_three_processes(tmp_path: Path, navigation: str) -> None:
+    """The route follower drives, or the navigation policy (the hybrid) deciding in its own process."""
     scenario = tmp_path / "scenario.yaml"
-    scenario.write_text(SCENARIO)
+    scenario.write_text(SCENARIO + ("" if navigation == "follower" else
+                                    "  navigation: {mode: policy, weights: nav_sac_residual, budget_ms: 100}\n"))
     fleet_ep = free_loopback_endpoint()
     can = f"agv_tcp:127.0.0.1:{_free_port()}"
     with _processes() as procs:
@@ -132,6 +135,13 @@ def test_plant_onboard_and_fleet_as_three_processes(tmp_path: Path) -> None:
         assert _stop(plant) == 0
         assert _stop(fleet) == 0
     _check_run(tmp_path, tasks)
+    if navigation == "policy":
+        nav = json.loads((tmp_path / "onboard.json").read_text())["agvs"]["agv1"]["navigation_policy"]
+        process = nav["decision_process"]
+        # Decided in a process of its own (onboard/nav_decision.py), one real-time priority below the wheel loop's.
+        assert nav["decision"] == "process" and process["failure"] is None, nav
+        assert process["priority"] in ("SCHED_FIFO 9", "normal (SCHED_OTHER)"), nav
+        assert nav["inferences"] > 20 and nav["exceptions"] == 0 and nav["guard"]["steps"] > 20, nav
 
 
 @pytest.mark.slow
