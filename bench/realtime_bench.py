@@ -144,7 +144,8 @@ def _observer(endpoint: str, key: str, rt_priority: int, mcap: Path | None = Non
 
 
 def processes(duration_s: float, rt_priority: int, spin_us: int | None, out: Path,
-              mcap_dir: Path | None = None, weights: str | None = None) -> dict[str, Any]:
+              mcap_dir: Path | None = None, weights: str | None = None,
+              nav_decision: str = "process") -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     scenario = out / "scenario.yaml"
     tasks = []
@@ -172,7 +173,7 @@ def processes(duration_s: float, rt_priority: int, spin_us: int | None, out: Pat
                   "--summary", str(out / "plant.json"), *mcap["plant"]],
         "onboard": ["onboard", "run", "--can", can, "--zenoh", fleet_ep, "--zenoh-listen", onboard_ep, "--agv-id",
                     "agv1", "--scenario", str(scenario), "--duration-s", str(duration_s), *rt,
-                    "--summary", str(out / "onboard.json"), *mcap["onboard"]],
+                    "--summary", str(out / "onboard.json"), *mcap["onboard"], "--nav-decision", nav_decision],
     }
     procs: dict[str, subprocess.Popen[bytes]] = {}
     observer: StateLatency | None = None
@@ -229,6 +230,8 @@ def main() -> int:
     parser.add_argument("--write", action="store_true", help="rewrite BENCHMARKS.md's Real-time bench section")
     parser.add_argument("--navigation-weights", metavar="NAME", help="drive with the navigation node and these "
                         "weights (a name in models/, e.g. nav_sac_residual): policy inference on the wall clock")
+    parser.add_argument("--nav-decision", choices=("process", "inline"), default="process",
+                        help="with --navigation-weights: where the policy decides (agv onboard run --nav-decision)")
     parser.add_argument("--mcap-dir", type=Path, help="record plant.mcap, onboard.mcap and observer.mcap here "
                         "(then: agv profile DIR/*.mcap; docs/profiling.md)")
     args = parser.parse_args()
@@ -245,7 +248,7 @@ def main() -> int:
             pace += result[0]
     with tempfile.TemporaryDirectory(prefix="agv-rt-") as tmp:
         r = processes(args.duration_s, args.rt_priority, args.spin_us, args.out or Path(tmp), args.mcap_dir,
-                      args.navigation_weights)
+                      args.navigation_weights, args.nav_decision)
     load_after = os.getloadavg()
     wheel, ws = r["wheel"], r["wheel_sched"]
     p = wheel["period_wall_clock"]
@@ -288,10 +291,36 @@ def main() -> int:
                         "p99 < 2000 |"]
         lines.append(f"Navigation node: {nav['budget_misses']} budget misses ({nav['budget_ms']:g} ms), "
                      f"{nav['exceptions']} exceptions, {nav['fallbacks']} fallbacks to the follower.")
+        group = r["onboard"]["timing"]["onboard_rate_groups"]["agv1"]["navigation"]
+        where = nav.get("decision", "inline")
+        if where == "process":
+            dp = nav["decision_process"]
+            resp = dp["response_us"]
+            lines.append(f"Decisions in their own process (`--nav-decision process`, decision 67): response, request "
+                         f"to result, p50 {resp['p50'] / 1e3:.2f} ms, p99 {resp['p99'] / 1e3:.2f} ms, max "
+                         f"{resp['max'] / 1e3:.2f} ms; {dp['busy_slots']} slots found the previous decision still "
+                         f"running; failure: {dp['failure'] or 'none'}. The navigation group in the wheel loop's "
+                         f"process: p99 {group['p99_us']:.0f} us, max {group['max_us']:.0f} us.")
+        else:
+            lines.append(f"Decisions inline (`--nav-decision inline`): the navigation group, decision included, in "
+                         f"the wheel loop's thread: p99 {group['p99_us']:.0f} us, max {group['max_us']:.0f} us.")
     elif args.navigation_weights is None:
         lines.append("Policy inference: not in this run (the route follower drives; --navigation-weights NAME).")
     else:
         lines.append(f"Policy inference: the navigation node made no inference ({nav!r}).")
+    for name in ("onboard", "plant"):
+        st = r[name]["timing"]["realtime_scheduler"].get("stalls")
+        if st:
+            causes = st["by_cause"]
+            worst = st["largest"][0] if st["largest"] else None
+            largest = "" if worst is None else (
+                f"; the largest {worst['excess_ms']:.1f} ms ({worst['kind']}, {worst['group']}, at {worst['t_s']:.1f}"
+                f" s: {worst['cause']}, runqueue {worst['runqueue_wait_ms']:.1f} ms, gc {worst['gc_ms']:.1f} ms)")
+            lines.append(f"Stalls of the {name} process (a start {st['threshold_ms']:g} ms late or a run "
+                         f"{st['threshold_ms']:g} ms over its deadline; hil.realtime.Stall): {causes['gc']} garbage "
+                         f"collection, {causes['runqueue']} runqueue wait (another task had the CPU), "
+                         f"{causes['unexplained']} unexplained (neither: the hypervisor or a blocking call); host "
+                         f"steal {st['host_steal_s']:.2f} s{largest}.")
     if pace:
         lines += ["", f"Pacing alone (hil/realtime.py): a 200 Hz task burning {BURN_US} us, {args.pacing_s:g} s per "
                   "row, side by side:", "",
@@ -303,7 +332,10 @@ def main() -> int:
     body = "\n".join(lines)
     print(body)
     if args.write:
-        print(f"updated {write_section('realtime-bench', 'Real-time bench', body)}")
+        # The follower's run and the policy's each keep their section: a policy run does not replace the other.
+        section = ("realtime-bench", "Real-time bench") if args.navigation_weights is None else (
+            "realtime-bench-policy", "Real-time bench, the navigation policy driving")
+        print(f"updated {write_section(*section, body)}")
     return 0
 
 

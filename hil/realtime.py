@@ -15,6 +15,7 @@ and the execution time and period statistics of `onboard/timing.py` (`GroupTimer
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import gc
 import json
@@ -22,6 +23,7 @@ import logging
 import os
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,6 +45,10 @@ ONBOARD_PHASE_US = 5000  # onboard half an IMU period later: each 10 ms IMU samp
 MAX_SLEEP_SLICE_NS = 100_000_000  # the longest single sleep: the slowest group's period
 BEFORE_FIRST_LEAD_NS = 1_000_000  # `before_first` runs this long before the first release
 SINGLE_THREAD_POOLS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")  # set_realtime_priority
+STALL_NS = 2_000_000  # a start this late, or a run this much over its deadline, is a stall: its cause is sought
+STALLS_KEPT = 20  # the largest stalls listed in the summary (all are counted)
+GC_PAUSES_KEPT = 4096  # recent collections kept to match against stalls (a stall is matched as it ends)
+SCHEDSTAT = "/proc/thread-self/schedstat"  # on-CPU ns, runqueue-wait ns, timeslices (Linux, CONFIG_SCHED_INFO)
 TaskTime = Literal["release", "now"]  # what a task is told the time is: its release instant or the clock
 
 
@@ -138,6 +144,113 @@ class SendTimeGate(can.BusABC):
         super().shutdown()
 
 
+class GcPauses:
+    """Every garbage collection of this process, timed (gc.callbacks): per generation a histogram, and the
+    recent pauses (their clock interval) to match against stalls. A collection runs in whichever thread
+    allocated past the threshold, holding the GIL: a Zenoh callback's collection stalls the main thread too."""
+
+    def __init__(self) -> None:
+        self.by_generation = [LogHistogram() for _ in range(3)]
+        self.recent: deque[tuple[int, int]] = deque(maxlen=GC_PAUSES_KEPT)  # (start, end) time.monotonic_ns
+        self._start_ns = 0
+        self._installed = False
+
+    def install(self) -> None:
+        if not self._installed:
+            gc.callbacks.append(self._callback)
+            self._installed = True
+
+    def uninstall(self) -> None:
+        if self._installed:
+            gc.callbacks.remove(self._callback)
+            self._installed = False
+
+    def _callback(self, phase: str, info: dict[str, int]) -> None:
+        now = time.monotonic_ns()
+        if phase == "start":
+            self._start_ns = now
+            return
+        self.by_generation[min(info.get("generation", 2), 2)].record(now - self._start_ns)
+        self.recent.append((self._start_ns, now))
+
+    def overlap_ns(self, start_ns: int, end_ns: int) -> int:
+        """Collection time within [start_ns, end_ns] (time.monotonic_ns)."""
+        total = 0
+        for a, b in reversed(self.recent):
+            if b < start_ns:
+                break
+            total += max(0, min(b, end_ns) - max(a, start_ns))
+        return total
+
+    def summary(self) -> dict[str, Any]:
+        return {f"gen{g}": {"count": h.count, "p50_us": round(h.percentile(50) / 1e3, 1),
+                            "p99_us": round(h.percentile(99) / 1e3, 1), "max_us": round(h.max / 1e3, 1)}
+                for g, h in enumerate(self.by_generation)}
+
+
+class ThreadSchedStat:
+    """This thread's on-CPU time and its runqueue wait (runnable, another task had the CPU), ns, from
+    /proc/thread-self/schedstat; zeros where the kernel does not report them. Open it in the thread it
+    measures (thread-self is resolved at the open)."""
+
+    def __init__(self) -> None:
+        try:
+            self._fd: int | None = os.open(SCHEDSTAT, os.O_RDONLY)
+        except OSError:
+            self._fd = None
+
+    def read_ns(self) -> tuple[int, int]:
+        if self._fd is None:
+            return 0, 0
+        try:
+            fields = os.pread(self._fd, 96, 0).split()
+            return int(fields[0]), int(fields[1])
+        except (OSError, IndexError, ValueError):
+            return 0, 0
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+@dataclass(frozen=True)
+class Stall:
+    """A late wake-up or a run over its deadline by STALL_NS or more, and what the thread did meanwhile."""
+
+    t_s: float  # the release's time on the run's clock
+    group: str
+    kind: str  # "late start" (the first group of a release instant woke late) or "overrun"
+    excess_ms: float  # lateness, or execution time over the deadline
+    running_ms: float  # the thread ran (its own code, a collection included)
+    runqueue_wait_ms: float  # the thread was runnable while another task had the CPU (this host's)
+    gc_ms: float  # a garbage collection held the GIL (in this thread or another)
+
+    @property
+    def cause(self) -> str:
+        """What explains at least half of the excess, in this order: "gc", "runqueue", "compute" (the code
+        itself ran long); else "unexplained" (neither running nor runnable nor collecting: the hypervisor's
+        steal, a page fault, a blocking call)."""
+        half = 0.5 * self.excess_ms
+        if self.gc_ms >= half:
+            return "gc"
+        if self.runqueue_wait_ms >= half:
+            return "runqueue"
+        if self.kind == "overrun" and self.running_ms - self.gc_ms >= half:
+            return "compute"
+        return "unexplained"
+
+
+def steal_ticks() -> int:
+    """The host's steal time so far (all CPUs, USER_HZ ticks; /proc/stat), 0 where not reported."""
+    try:
+        with open("/proc/stat", encoding="ascii") as f:
+            fields = f.readline().split()
+        return int(fields[8]) if len(fields) > 8 else 0
+    except (OSError, ValueError):
+        return 0
+
+
 @dataclass
 class _Group:
     group: RateGroup
@@ -171,6 +284,13 @@ class RealtimeScheduler:
         self.sleep_ns_total = 0
         self.wall_s = 0.0
         self.cpu_s = 0.0
+        self.gc_pauses = GcPauses()
+        self.stalls: list[Stall] = []  # the largest STALLS_KEPT
+        self.stall_counts = {"gc": 0, "runqueue": 0, "compute": 0, "unexplained": 0}
+        self.steal_s = 0.0
+        self._schedstat: ThreadSchedStat | None = None
+        self._woke_stat = (0, 0)  # the thread's schedstat as it went to wait for the release
+        self._first_of_instant = False
 
     def add(self, group: str, node: str, task: Callable[[int], None]) -> None:
         if group not in self._groups:
@@ -200,6 +320,9 @@ class RealtimeScheduler:
             self._wait_until(clock.start_ns + first_release_ns - BEFORE_FIRST_LEAD_NS, stop)
             before_first()
         cpu0, wall0 = time.process_time(), time.perf_counter()
+        steal0 = steal_ticks()
+        self._schedstat = schedstat = ThreadSchedStat()
+        self.gc_pauses.install()
         ended = "duration"
         try:
             while True:
@@ -209,11 +332,13 @@ class RealtimeScheduler:
                 release_ns = min(g.next_release_ns for g in active)
                 if end_ns is not None and release_ns >= end_ns:
                     break
+                self._woke_stat = schedstat.read_ns()  # from here: the wait and the wake-up
                 self._wait_until(clock.start_ns + release_ns, stop)
                 if stop.is_set():
                     ended = "stopped"
                     break
                 self.loops += 1
+                self._first_of_instant = True
                 # Releases are taken in time order, groups of one instant in table order: a plant catching
                 # up interleaves its firmware and physics steps as they would have run.
                 for g in active:
@@ -222,6 +347,9 @@ class RealtimeScheduler:
         finally:
             self.cpu_s += time.process_time() - cpu0
             self.wall_s += time.perf_counter() - wall0
+            self.steal_s += (steal_ticks() - steal0) / os.sysconf("SC_CLK_TCK")
+            self.gc_pauses.uninstall()
+            schedstat.close()
         return ended
 
     def _run_group(self, g: _Group) -> None:
@@ -229,11 +357,21 @@ class RealtimeScheduler:
         assert timer is not None
         release_ns = g.next_release_ns
         start_ns = time.monotonic_ns() - self.clock.start_ns
-        g.lateness_ns.record(start_ns - release_ns)
+        late_ns = start_ns - release_ns
+        g.lateness_ns.record(late_ns)
+        schedstat = self._schedstat
+        stat0 = schedstat.read_ns() if schedstat is not None else (0, 0)
+        # A later group of the instant starts late by the earlier groups' runs: those are judged as overruns.
+        if late_ns >= STALL_NS and self._first_of_instant:
+            self._stall(g, release_ns, "late start", late_ns, release_ns, start_ns, self._woke_stat, stat0)
+        self._first_of_instant = False
         t_us = release_ns // 1000 if self.task_time == "release" else start_ns // 1000
         timer.run(g.run_all, t_us)
         g.next_release_ns += g.period_ns
         after_ns = time.monotonic_ns() - self.clock.start_ns
+        over_ns = after_ns - start_ns - timer.deadline_ns
+        if over_ns >= STALL_NS and schedstat is not None:
+            self._stall(g, release_ns, "overrun", over_ns, start_ns, after_ns, stat0, schedstat.read_ns())
         behind = (after_ns - g.next_release_ns) // g.period_ns + 1  # releases already past, this one included
         if behind <= 0:
             return
@@ -243,6 +381,18 @@ class RealtimeScheduler:
         # (no drift, no burst; a control loop is better served by one late cycle than by a missing one).
         g.skipped += behind - 1
         g.next_release_ns += (behind - 1) * g.period_ns
+
+    def _stall(self, g: _Group, release_ns: int, kind: str, excess_ns: int, from_ns: int, to_ns: int,
+               stat0: tuple[int, int], stat1: tuple[int, int]) -> None:
+        base = self.clock.start_ns
+        gc_ns = self.gc_pauses.overlap_ns(base + from_ns, base + to_ns)
+        stall = Stall(round(release_ns / 1e9, 3), g.group.name, kind, round(excess_ns / 1e6, 2),
+                      round(max(stat1[0] - stat0[0], 0) / 1e6, 2), round(max(stat1[1] - stat0[1], 0) / 1e6, 2),
+                      round(gc_ns / 1e6, 2))
+        self.stall_counts[stall.cause] += 1
+        self.stalls.append(stall)
+        if len(self.stalls) > STALLS_KEPT:
+            self.stalls.remove(min(self.stalls, key=lambda st: st.excess_ms))
 
     def _wait_until(self, deadline_ns: int, stop: threading.Event) -> None:
         mono = time.monotonic_ns
@@ -288,6 +438,10 @@ class RealtimeScheduler:
             "cpu_percent": round(100 * self.cpu_s / self.wall_s, 1) if self.wall_s else 0.0,
             "spin_percent": round(100 * self.spin_ns_total / 1e9 / self.wall_s, 2) if self.wall_s else 0.0,
             "loops": self.loops, "groups": groups,
+            "stalls": {"threshold_ms": STALL_NS / 1e6, "by_cause": dict(self.stall_counts),
+                       "host_steal_s": round(self.steal_s, 2), "gc_pauses": self.gc_pauses.summary(),
+                       "largest": [{**dataclasses.asdict(st), "cause": st.cause}
+                                   for st in sorted(self.stalls, key=lambda st: -st.excess_ms)]},
         }
 
 

@@ -172,8 +172,8 @@ def _add_realtime_parsers(commands: argparse._SubParsersAction[argparse.Argument
     orun.add_argument("--scenario", type=Path, help="commissioning data: layout, vehicle, start node "
                       "(default: hil/scenarios/default.yaml)")
     orun.add_argument("--nav-decision", choices=("process", "inline"), default="process",
-                      help="where the navigation policy decides (scenario `navigation: {mode: policy}`): its own "
-                      "process at normal priority (default), or inline in the navigation rate group")
+                      help="where the navigation policy decides (scenario `navigation: {mode: policy}`): a process of "
+                      "its own one real-time priority below this one (default), or inline in the navigation group")
     for p in (pserve, orun):
         p.add_argument("--duration-s", type=float, help="stop after this long (default: until SIGINT/SIGTERM)")
         p.add_argument("--summary", type=Path, help="write the run summary (JSON) here at the end")

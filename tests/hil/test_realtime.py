@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import gc
 import itertools
 import time
 
 import can
 
-from hil.realtime import RealtimeClock, RealtimeScheduler, SendTimeGate
+from hil.realtime import GcPauses, RealtimeClock, RealtimeScheduler, SendTimeGate, Stall
 from interfaces.can.tcp_bus import TcpCanHub
 from interfaces.rates import RATE_GROUPS, RATES
 
@@ -30,20 +31,22 @@ def test_releases_stay_on_the_grid_and_every_period_is_accounted_for() -> None:
 
 
 def test_a_late_control_loop_skips_missed_releases_instead_of_bursting() -> None:
-    scheduler = RealtimeScheduler(RATE_GROUPS, spin_us=0, catch_up=False, task_time="now")
-    starts: list[int] = []
+    # Told each run's release instant: what ran is read off the grid, however late a loaded machine woke it.
+    scheduler = RealtimeScheduler(RATE_GROUPS, spin_us=0, catch_up=False, task_time="release")
+    releases: list[int] = []
 
-    def task(now_us: int) -> None:
-        starts.append(now_us)
-        if len(starts) == 5:
+    def task(release_us: int) -> None:
+        releases.append(release_us)
+        if len(releases) == 5:
             time.sleep(0.0225)  # 4.5 periods
 
     scheduler.add("wheel_loop", "test", task)
     scheduler.run(duration_s=0.3)
     wheel = scheduler.summary()["groups"]["wheel_loop"]
     assert wheel["skipped_releases"] >= 3  # of the four releases missed, only the latest runs (late)
-    assert starts[5] - starts[4] >= 22_500
-    assert starts[6] - starts[5] >= 2_000  # then no burst: the next start waits for the grid
+    # No burst: the releases 5, 10 and 15 ms after the long run's were skipped, not run back to back.
+    assert releases[5] - releases[4] >= 20_000
+    assert all(b - a >= 5_000 for a, b in itertools.pairwise(releases))
     assert wheel["releases_run"] + wheel["skipped_releases"] in range(59, 62)
 
 
@@ -85,20 +88,21 @@ def test_a_late_plant_takes_each_frame_at_the_tick_of_its_send_time() -> None:
         clock = RealtimeClock()
         gate = SendTimeGate(plant_side, clock)
         try:
-            sent_us = []
+            sent_us, done_us = [], []  # before and after each pair's sends (a loaded machine may part them)
             for i in range(2):
                 sent_us.append(clock.now_us())
                 onboard.send(can.Message(arbitration_id=0x201, data=[i], is_extended_id=False))
                 onboard.send(can.Message(arbitration_id=0x080, data=[], is_extended_id=False))
+                done_us.append(clock.now_us())
                 time.sleep(0.005)
             time.sleep(0.010)  # both pairs are in the plant's socket now
             gate.advance(sent_us[0] - 1000)  # a tick before the first send: nothing is due yet
             assert _recv_all(gate) == []
-            gate.advance(sent_us[0] + 2000)  # the tick after the first pair: that pair only
+            gate.advance(done_us[0] + 1000)  # the tick after the first pair (the second is 5 ms on): that pair only
             first = _recv_all(gate)
             assert [(m.arbitration_id, bytes(m.data)) for m in first] == [(0x201, b"\x00"), (0x080, b"")]
             assert gate.frames_held == 2  # the first pair before its tick, then the second pair
-            gate.advance(sent_us[1] + 2000)
+            gate.advance(done_us[1] + 1000)
             second = _recv_all(gate)
             assert [(m.arbitration_id, bytes(m.data)) for m in second] == [(0x201, b"\x01"), (0x080, b"")]
             # The timestamps are the sender's send times, 5 ms apart, not the reads' (microseconds apart).
@@ -106,3 +110,54 @@ def test_a_late_plant_takes_each_frame_at_the_tick_of_its_send_time() -> None:
         finally:
             gate.shutdown()
             onboard.shutdown()
+
+
+def test_stalls_are_told_apart_by_cause() -> None:
+    """Three runs 5 ms or more over the 2.5 ms wheel-loop deadline: one blocks (sleep: neither running, runnable
+    nor collecting), one computes, one collects a large heap; the summary names each one's cause."""
+    scheduler = RealtimeScheduler(RATE_GROUPS, spin_us=200, task_time="now")
+    junk: list[object] = []
+    runs = [0]
+
+    def busy(seconds: float) -> None:
+        start = time.perf_counter()
+        while time.perf_counter() - start < seconds:
+            pass
+
+    def task(_now_us: int) -> None:
+        runs[0] += 1
+        if runs[0] == 10:
+            time.sleep(0.020)  # blocked 20 ms (a wake-up's runqueue wait on a loaded machine stays well below half)
+        elif runs[0] == 20:
+            busy(0.008)
+        elif runs[0] == 30:
+            junk.extend([[i] for i in range(400_000)])  # containers the collector must walk
+            start = time.perf_counter()
+            while time.perf_counter() - start < 0.010:  # 10 ms of full collections
+                gc.collect()
+    scheduler.add("wheel_loop", "test", task)
+    scheduler.run(duration_s=0.4)
+    stalls = scheduler.summary()["stalls"]
+    by_run = {round(st["t_s"] / 0.005): st for st in stalls["largest"] if st["kind"] == "overrun"}
+    blocked, computing, collecting = sorted(by_run.values(), key=lambda st: st["t_s"])[:3]
+    assert blocked["cause"] == "unexplained" and collecting["cause"] == "gc", stalls
+    # The busy loop ran, or was runnable while the machine's other work ran (a test runs at normal priority).
+    assert computing["cause"] in ("compute", "runqueue") and computing["gc_ms"] < 1.0, stalls
+    # (not all of it: on a VM the hypervisor's steal counts neither as running nor as waiting)
+    assert computing["running_ms"] + computing["runqueue_wait_ms"] >= 0.5 * (computing["excess_ms"] + 2.5), stalls
+    gc_stall = next(st for st in by_run.values() if st["cause"] == "gc")
+    assert gc_stall["gc_ms"] >= 0.5 * gc_stall["excess_ms"] and stalls["gc_pauses"]["gen2"]["count"] >= 1
+    assert stalls["by_cause"]["gc"] >= 1 and stalls["by_cause"]["unexplained"] >= 1
+
+
+def test_gc_overlap_and_the_cause_rule() -> None:
+    pauses = GcPauses()
+    pauses.recent.extend([(100, 200), (1_000, 1_500)])
+    assert pauses.overlap_ns(150, 1_200) == 50 + 200
+    assert pauses.overlap_ns(1_600, 2_000) == 0
+    assert Stall(0.0, "wheel_loop", "late start", 4.0, 0.2, 3.0, 0.0).cause == "runqueue"
+    assert Stall(0.0, "wheel_loop", "overrun", 4.0, 3.0, 0.5, 2.5).cause == "gc"
+    assert Stall(0.0, "wheel_loop", "overrun", 4.0, 3.5, 0.1, 0.0).cause == "compute"
+    # a late wake-up is never "compute": the thread ran, but not the late group
+    assert Stall(0.0, "wheel_loop", "late start", 4.0, 3.5, 0.1, 0.0).cause == "unexplained"
+    assert Stall(0.0, "wheel_loop", "late start", 4.0, 0.2, 1.0, 0.9).cause == "unexplained"
