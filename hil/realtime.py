@@ -225,13 +225,17 @@ class Stall:
     running_ms: float  # the thread ran (its own code, a collection included)
     runqueue_wait_ms: float  # the thread was runnable while another task had the CPU (this host's)
     gc_ms: float  # a garbage collection held the GIL (in this thread or another)
+    backlog_ms: float = 0.0  # late start: earlier releases' groups still ran at this release
 
     @property
     def cause(self) -> str:
-        """What explains at least half of the excess, in this order: "gc", "runqueue", "compute" (the code
+        """What explains at least half of the excess, in this order: "backlog" (a late start behind earlier
+        groups that ran past its release: their runs are the stall), "gc", "runqueue", "compute" (the code
         itself ran long); else "unexplained" (neither running nor runnable nor collecting: the hypervisor's
-        steal, a page fault, a blocking call)."""
+        steal, a page fault, a blocking call, the GIL held by another thread)."""
         half = 0.5 * self.excess_ms
+        if self.backlog_ms >= half:
+            return "backlog"
         if self.gc_ms >= half:
             return "gc"
         if self.runqueue_wait_ms >= half:
@@ -286,10 +290,11 @@ class RealtimeScheduler:
         self.cpu_s = 0.0
         self.gc_pauses = GcPauses()
         self.stalls: list[Stall] = []  # the largest STALLS_KEPT
-        self.stall_counts = {"gc": 0, "runqueue": 0, "compute": 0, "unexplained": 0}
+        self.stall_counts = {"backlog": 0, "gc": 0, "runqueue": 0, "compute": 0, "unexplained": 0}
         self.steal_s = 0.0
         self._schedstat: ThreadSchedStat | None = None
         self._woke_stat = (0, 0)  # the thread's schedstat as it went to wait for the release
+        self._wait_from_ns = 0  # ... and when (the run's clock): before it, the thread ran earlier releases' groups
         self._first_of_instant = False
 
     def add(self, group: str, node: str, task: Callable[[int], None]) -> None:
@@ -333,6 +338,7 @@ class RealtimeScheduler:
                 if end_ns is not None and release_ns >= end_ns:
                     break
                 self._woke_stat = schedstat.read_ns()  # from here: the wait and the wake-up
+                self._wait_from_ns = time.monotonic_ns() - clock.start_ns
                 self._wait_until(clock.start_ns + release_ns, stop)
                 if stop.is_set():
                     ended = "stopped"
@@ -363,7 +369,11 @@ class RealtimeScheduler:
         stat0 = schedstat.read_ns() if schedstat is not None else (0, 0)
         # A later group of the instant starts late by the earlier groups' runs: those are judged as overruns.
         if late_ns >= STALL_NS and self._first_of_instant:
-            self._stall(g, release_ns, "late start", late_ns, release_ns, start_ns, self._woke_stat, stat0)
+            # The part of the lateness before the wait began is earlier groups running past this release
+            # (a backlog); the rest is the wait and the wake-up, whose cause the thread's counters tell.
+            backlog_ns = min(max(self._wait_from_ns - release_ns, 0), late_ns)
+            self._stall(g, release_ns, "late start", late_ns, max(release_ns, self._wait_from_ns), start_ns,
+                        self._woke_stat, stat0, backlog_ns)
         self._first_of_instant = False
         t_us = release_ns // 1000 if self.task_time == "release" else start_ns // 1000
         timer.run(g.run_all, t_us)
@@ -383,12 +393,12 @@ class RealtimeScheduler:
         g.next_release_ns += (behind - 1) * g.period_ns
 
     def _stall(self, g: _Group, release_ns: int, kind: str, excess_ns: int, from_ns: int, to_ns: int,
-               stat0: tuple[int, int], stat1: tuple[int, int]) -> None:
+               stat0: tuple[int, int], stat1: tuple[int, int], backlog_ns: int = 0) -> None:
         base = self.clock.start_ns
         gc_ns = self.gc_pauses.overlap_ns(base + from_ns, base + to_ns)
         stall = Stall(round(release_ns / 1e9, 3), g.group.name, kind, round(excess_ns / 1e6, 2),
                       round(max(stat1[0] - stat0[0], 0) / 1e6, 2), round(max(stat1[1] - stat0[1], 0) / 1e6, 2),
-                      round(gc_ns / 1e6, 2))
+                      round(gc_ns / 1e6, 2), round(backlog_ns / 1e6, 2))
         self.stall_counts[stall.cause] += 1
         self.stalls.append(stall)
         if len(self.stalls) > STALLS_KEPT:

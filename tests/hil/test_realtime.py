@@ -127,9 +127,9 @@ def test_stalls_are_told_apart_by_cause() -> None:
     def task(_now_us: int) -> None:
         runs[0] += 1
         if runs[0] == 10:
-            time.sleep(0.020)  # blocked 20 ms (a wake-up's runqueue wait on a loaded machine stays well below half)
+            time.sleep(0.0235)  # blocked 23.5 ms (a wake-up's runqueue wait on a loaded machine stays well below half)
         elif runs[0] == 20:
-            busy(0.008)
+            busy(0.0085)
         elif runs[0] == 30:
             junk.extend([[i] for i in range(400_000)])  # containers the collector must walk
             start = time.perf_counter()
@@ -148,6 +148,12 @@ def test_stalls_are_told_apart_by_cause() -> None:
     gc_stall = next(st for st in by_run.values() if st["cause"] == "gc")
     assert gc_stall["gc_ms"] >= 0.5 * gc_stall["excess_ms"] and stalls["gc_pauses"]["gen2"]["count"] >= 1
     assert stalls["by_cause"]["gc"] >= 1 and stalls["by_cause"]["unexplained"] >= 1
+    # The release after a long run starts late behind it: a backlog, not a wake-up of its own (other late
+    # starts may come from this machine's other work: a test runs at normal priority).
+    # Each of the first two ends ~3.5 ms past a release, which then runs at once, late.
+    after = [st for st in stalls["largest"] if st["kind"] == "late start"
+             and any(0 < st["t_s"] - o["t_s"] <= 0.025 for o in (blocked, computing))]
+    assert any(st["cause"] == "backlog" and st["backlog_ms"] >= 2.0 for st in after), stalls["largest"]
 
 
 def test_gc_overlap_and_the_cause_rule() -> None:
@@ -161,3 +167,4 @@ def test_gc_overlap_and_the_cause_rule() -> None:
     # a late wake-up is never "compute": the thread ran, but not the late group
     assert Stall(0.0, "wheel_loop", "late start", 4.0, 3.5, 0.1, 0.0).cause == "unexplained"
     assert Stall(0.0, "wheel_loop", "late start", 4.0, 0.2, 1.0, 0.9).cause == "unexplained"
+    assert Stall(0.0, "wheel_loop", "late start", 4.0, 0.0, 0.0, 0.0, backlog_ms=3.0).cause == "backlog"
