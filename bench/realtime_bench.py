@@ -316,9 +316,10 @@ def main() -> int:
             largest = "" if worst is None else (
                 f"; the largest {worst['excess_ms']:.1f} ms ({worst['kind']}, {worst['group']}, at {worst['t_s']:.1f}"
                 f" s: {worst['cause']}, runqueue {worst['runqueue_wait_ms']:.1f} ms, gc {worst['gc_ms']:.1f} ms)")
-            lines.append(f"Stalls of the {name} process (a start {st['threshold_ms']:g} ms late or a run "
-                         f"{st['threshold_ms']:g} ms over its deadline; hil.realtime.Stall): {causes['gc']} garbage "
-                         f"collection, {causes['runqueue']} runqueue wait (another task had the CPU), "
+            lines.append(f"Stalls of the {name} process (a start {st['late_start_ms']:g} ms late or a run over its "
+                         f"deadline; hil.realtime.Stall): {causes['backlog']} behind earlier groups, {causes['gc']} "
+                         f"garbage collection, {causes['runqueue']} runqueue wait (another task had the CPU), "
+                         f"{causes['compute']} compute, "
                          f"{causes['unexplained']} unexplained (neither: the hypervisor or a blocking call); host "
                          f"steal {st['host_steal_s']:.2f} s{largest}.")
     if pace:

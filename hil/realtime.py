@@ -45,8 +45,8 @@ ONBOARD_PHASE_US = 5000  # onboard half an IMU period later: each 10 ms IMU samp
 MAX_SLEEP_SLICE_NS = 100_000_000  # the longest single sleep: the slowest group's period
 BEFORE_FIRST_LEAD_NS = 1_000_000  # `before_first` runs this long before the first release
 SINGLE_THREAD_POOLS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")  # set_realtime_priority
-STALL_NS = 2_000_000  # a start this late, or a run this much over its deadline, is a stall: its cause is sought
-STALLS_KEPT = 20  # the largest stalls listed in the summary (all are counted)
+LATE_START_NS = 1_000_000  # a start this late (the period-error goal), or any run over its deadline, is a stall
+STALLS_KEPT = 50  # the largest stalls listed in the summary (all are counted)
 GC_PAUSES_KEPT = 4096  # recent collections kept to match against stalls (a stall is matched as it ends)
 SCHEDSTAT = "/proc/thread-self/schedstat"  # on-CPU ns, runqueue-wait ns, timeslices (Linux, CONFIG_SCHED_INFO)
 TaskTime = Literal["release", "now"]  # what a task is told the time is: its release instant or the clock
@@ -216,7 +216,7 @@ class ThreadSchedStat:
 
 @dataclass(frozen=True)
 class Stall:
-    """A late wake-up or a run over its deadline by STALL_NS or more, and what the thread did meanwhile."""
+    """A start LATE_START_NS late or a run over its deadline, and what the thread did meanwhile."""
 
     t_s: float  # the release's time on the run's clock
     group: str
@@ -368,7 +368,7 @@ class RealtimeScheduler:
         schedstat = self._schedstat
         stat0 = schedstat.read_ns() if schedstat is not None else (0, 0)
         # A later group of the instant starts late by the earlier groups' runs: those are judged as overruns.
-        if late_ns >= STALL_NS and self._first_of_instant:
+        if late_ns >= LATE_START_NS and self._first_of_instant:
             # The part of the lateness before the wait began is earlier groups running past this release
             # (a backlog); the rest is the wait and the wake-up, whose cause the thread's counters tell.
             backlog_ns = min(max(self._wait_from_ns - release_ns, 0), late_ns)
@@ -380,7 +380,7 @@ class RealtimeScheduler:
         g.next_release_ns += g.period_ns
         after_ns = time.monotonic_ns() - self.clock.start_ns
         over_ns = after_ns - start_ns - timer.deadline_ns
-        if over_ns >= STALL_NS and schedstat is not None:
+        if over_ns > 0 and schedstat is not None:
             self._stall(g, release_ns, "overrun", over_ns, start_ns, after_ns, stat0, schedstat.read_ns())
         behind = (after_ns - g.next_release_ns) // g.period_ns + 1  # releases already past, this one included
         if behind <= 0:
@@ -448,7 +448,7 @@ class RealtimeScheduler:
             "cpu_percent": round(100 * self.cpu_s / self.wall_s, 1) if self.wall_s else 0.0,
             "spin_percent": round(100 * self.spin_ns_total / 1e9 / self.wall_s, 2) if self.wall_s else 0.0,
             "loops": self.loops, "groups": groups,
-            "stalls": {"threshold_ms": STALL_NS / 1e6, "by_cause": dict(self.stall_counts),
+            "stalls": {"late_start_ms": LATE_START_NS / 1e6, "by_cause": dict(self.stall_counts),
                        "host_steal_s": round(self.steal_s, 2), "gc_pauses": self.gc_pauses.summary(),
                        "largest": [{**dataclasses.asdict(st), "cause": st.cause}
                                    for st in sorted(self.stalls, key=lambda st: -st.excess_ms)]},
