@@ -85,7 +85,8 @@ def pacing(seconds: float, spins: tuple[int, ...]) -> list[dict[str, Any]]:
         rows.append({"spin_us": spin_us, "lateness_p50_us": w["lateness_p50_us"],
                      "lateness_p99_us": w["lateness_p99_us"], "lateness_max_us": w["lateness_max_us"],
                      "period_error_p99_us": w["period_wall_clock"]["error_p99_us"], "cpu_percent": s["cpu_percent"],
-                     "releases": w["releases_run"], "skipped": w["skipped_releases"]})
+                     "releases": w["releases_run"], "skipped": w["skipped_releases"],
+                     "stalls": s["stalls"]["by_cause"]})
     return rows
 
 
@@ -325,11 +326,13 @@ def main() -> int:
     if pace:
         lines += ["", f"Pacing alone (hil/realtime.py): a 200 Hz task burning {BURN_US} us, {args.pacing_s:g} s per "
                   "row, side by side:", "",
-                  "| policy | spin (us) | lateness p50 (us) | p99 | max | period error p99 (us) | CPU % | skipped |",
-                  "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+                  "| policy | spin (us) | lateness p50 (us) | p99 | max | period error p99 (us) | CPU % | skipped | "
+                  "starts 1 ms late: runqueue / unexplained |",
+                  "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
         lines += [f"| {row['policy']} | {row['spin_us']} | {row['lateness_p50_us']:.1f} | "
                   f"{row['lateness_p99_us']:.1f} | {row['lateness_max_us']:.1f} | {row['period_error_p99_us']:.1f} | "
-                  f"{row['cpu_percent']:.1f} | {row['skipped']} |" for row in pace]
+                  f"{row['cpu_percent']:.1f} | {row['skipped']} | {row['stalls']['runqueue']} / "
+                  f"{row['stalls']['unexplained']} |" for row in pace]
     body = "\n".join(lines)
     print(body)
     if args.write:
