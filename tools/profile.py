@@ -50,6 +50,7 @@ CAN_MATCH_WINDOW_NS = 1_000_000_000  # a receipt is matched to a send at most th
 ALIGN_FRAMES = 50  # frames of one identifier that must agree for the sends and receipts to be aligned
 QUANTILES = (50.0, 99.0, 99.9)
 TABLE_CAN_IDS = 5  # the table lists the identifiers with the highest latency p99 (the JSON has all)
+TABLE_STALLS = 5  # ... and each process's largest stalls
 # A wheel torque that moves the vehicle: standing, the drives' PIDs hold a few per mille of rated torque.
 START_TORQUE_PER_MILLE = 20
 RPDO1_IDS = {COB_RPDO1_BASE + node for node in range(1, 5)}
@@ -341,7 +342,9 @@ def profile_realtime(paths: list[Path], from_s: float = 0.0) -> tuple[Profile, d
                 deliveries.append({**msg, "received_us": log_ns // 1000})
     profile: Profile = {"profile_version": PROFILE_VERSION, "source": " ".join(str(p) for p in paths),
                         "kind": "mcap", "clock": "wall", "from_s": from_s,
-                        "processes": sorted({m.get("process", "unknown") for m, _ in metas.values()}), "agvs": {}}
+                        "processes": sorted({m.get("process", "unknown") for m, _ in metas.values()}), "agvs": {},
+                        "stalls": {m.get("process", "unknown"): st for m, summ in metas.values()
+                                   if (st := _stalls_of(summ)) is not None}}
     series = _new_series()
     for serial in serials or sorted({s for _, s in frames} | set(runs)):
         onboard = sorted(frames.get(("onboard", serial), []), key=_time)
@@ -540,6 +543,14 @@ def _summary_clock(summary: dict[str, Any]) -> str:
     return "simulated" if "lockstep_steps" in summary.get("timing", {}) else "unknown"
 
 
+def _stalls_of(summary: dict[str, Any] | None) -> dict[str, Any] | None:
+    """A real-time process's stalls and their causes (hil.realtime.Stall), from its summary."""
+    if not summary:
+        return None
+    stalls = summary.get("timing", {}).get("realtime_scheduler", {}).get("stalls")
+    return stalls if isinstance(stalls, dict) else None
+
+
 def profile_summary(summary: dict[str, Any], source: str) -> Profile:
     if "agvs" in summary:
         serials = list(summary["agvs"])
@@ -555,6 +566,9 @@ def profile_summary(summary: dict[str, Any], source: str) -> Profile:
             "zenoh": NOT_RECORDED, "policy_inference": _inference_from_summary(_agv_summary(summary, serial)),
             "end_to_end": NOT_RECORDED,
         }
+    stalls = _stalls_of(summary)
+    if stalls is not None:
+        profile["stalls"] = {str(summary.get("process", "process")): stalls}
     return profile
 
 
@@ -649,6 +663,14 @@ def format_table(profile: Profile) -> str:
                          f"{e2e.get('waited_on_action', 0)} waited for a running action)")
         else:
             lines.append(f"  end-to-end latency: {e2e if isinstance(e2e, str) else 'no order found the wheels idle'}")
+    for process, st in profile.get("stalls", {}).items():
+        causes = ", ".join(f"{n} {cause}" for cause, n in st["by_cause"].items())
+        lines += ["", f"{process} process: stalls (a start {st['late_start_ms']:g} ms late or a run over its "
+                  f"deadline): {causes}; host steal {st['host_steal_s']:.2f} s"]
+        for x in st["largest"][:TABLE_STALLS]:
+            lines.append(f"  {x['t_s']:>9.3f} s {x['group']:<15} {x['kind']:<10} {x['excess_ms']:>7.2f} ms: "
+                         f"{x['cause']} (running {x['running_ms']:.2f}, runqueue {x['runqueue_wait_ms']:.2f}, "
+                         f"gc {x['gc_ms']:.2f}, backlog {x.get('backlog_ms', 0.0):.2f} ms)")
     return "\n".join(lines)
 
 

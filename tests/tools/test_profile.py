@@ -4,6 +4,7 @@ navigation group made 20 ms slower (the `onboard_group_delay` fault) while passi
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
@@ -13,8 +14,10 @@ import pytest
 
 from hil.faults import FaultSpec
 from hil.mcap_log import McapRecorder
+from hil.realtime import RealtimeScheduler
 from hil.scenario import SCENARIOS_DIR, load_scenario
 from hil.sil_bench import SilBench
+from interfaces.rates import RATE_GROUPS
 from tools.cli import main
 from tools.profile import (
     NOT_RECORDED,
@@ -22,6 +25,7 @@ from tools.profile import (
     _end_to_end,
     _match,
     compare,
+    format_table,
     load_profile,
     parse_threshold,
     profile_summary,
@@ -160,6 +164,26 @@ def test_a_follower_run_has_no_inference_slot_filled() -> None:
     profile = profile_summary({"agvs": {"agv1": {}}, "timing": {}}, "x")
     assert profile["agvs"]["agv1"]["policy_inference"] == POLICY_NOTE
     assert "agv1.policy_inference_p99_us" not in tracked_metrics(profile)
+
+
+def test_a_real_time_summary_shows_its_stalls_by_cause() -> None:
+    """A real-time scheduler's stalls (hil.realtime.RealtimeScheduler) reach the profile and its table."""
+    scheduler = RealtimeScheduler(RATE_GROUPS, spin_us=200)
+    runs = [0]
+
+    def task(_now_us: int) -> None:
+        runs[0] += 1
+        if runs[0] == 5:
+            time.sleep(0.004)  # 1.5 ms over the wheel loop's 2.5 ms deadline, blocked
+    scheduler.add("wheel_loop", "test", task)
+    scheduler.run(duration_s=0.1)
+    summary = {"mode": "realtime", "process": "onboard", "agvs": {"agv1": {}},
+               "timing": {"realtime_scheduler": scheduler.summary()}}
+    profile = profile_summary(summary, "onboard.json")
+    stalls = profile["stalls"]["onboard"]
+    assert stalls["by_cause"]["unexplained"] >= 1
+    table = format_table(profile)
+    assert "onboard process: stalls" in table and "overrun" in table and "unexplained" in table
 
 
 # -- end-to-end latency: the definition, on frames built for it ------------------------------------------
