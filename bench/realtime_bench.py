@@ -146,7 +146,7 @@ def _observer(endpoint: str, key: str, rt_priority: int, mcap: Path | None = Non
 
 def processes(duration_s: float, rt_priority: int, spin_us: int | None, out: Path,
               mcap_dir: Path | None = None, weights: str | None = None,
-              nav_decision: str = "process") -> dict[str, Any]:
+              nav_decision: str = "process", nav_warm_up_ms: float = 2.0) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     scenario = out / "scenario.yaml"
     tasks = []
@@ -174,7 +174,8 @@ def processes(duration_s: float, rt_priority: int, spin_us: int | None, out: Pat
                   "--summary", str(out / "plant.json"), *mcap["plant"]],
         "onboard": ["onboard", "run", "--can", can, "--zenoh", fleet_ep, "--zenoh-listen", onboard_ep, "--agv-id",
                     "agv1", "--scenario", str(scenario), "--duration-s", str(duration_s), *rt,
-                    "--summary", str(out / "onboard.json"), *mcap["onboard"], "--nav-decision", nav_decision],
+                    "--summary", str(out / "onboard.json"), *mcap["onboard"], "--nav-decision", nav_decision,
+                    "--nav-warm-up-ms", str(nav_warm_up_ms)],
     }
     procs: dict[str, subprocess.Popen[bytes]] = {}
     observer: StateLatency | None = None
@@ -233,6 +234,8 @@ def main() -> int:
                         "weights (a name in models/, e.g. nav_sac_residual): policy inference on the wall clock")
     parser.add_argument("--nav-decision", choices=("process", "inline"), default="process",
                         help="with --navigation-weights: where the policy decides (agv onboard run --nav-decision)")
+    parser.add_argument("--nav-warm-up-ms", type=float, default=2.0,
+                        help="with --navigation-weights: agv onboard run --nav-warm-up-ms (0: off)")
     parser.add_argument("--mcap-dir", type=Path, help="record plant.mcap, onboard.mcap and observer.mcap here "
                         "(then: agv profile DIR/*.mcap; docs/profiling.md)")
     args = parser.parse_args()
@@ -249,7 +252,7 @@ def main() -> int:
             pace += result[0]
     with tempfile.TemporaryDirectory(prefix="agv-rt-") as tmp:
         r = processes(args.duration_s, args.rt_priority, args.spin_us, args.out or Path(tmp), args.mcap_dir,
-                      args.navigation_weights, args.nav_decision)
+                      args.navigation_weights, args.nav_decision, args.nav_warm_up_ms)
     load_after = os.getloadavg()
     wheel, ws = r["wheel"], r["wheel_sched"]
     p = wheel["period_wall_clock"]
@@ -300,7 +303,8 @@ def main() -> int:
             lines.append(f"Decisions in their own process (`--nav-decision process`, decision 67): response, request "
                          f"to result, p50 {resp['p50'] / 1e3:.2f} ms, p99 {resp['p99'] / 1e3:.2f} ms, max "
                          f"{resp['max'] / 1e3:.2f} ms; {dp['busy_slots']} slots found the previous decision still "
-                         f"running; failure: {dp['failure'] or 'none'}. The navigation group in the wheel loop's "
+                         f"running; failure: {dp['failure'] or 'none'}; priority {dp['priority']}, warm-up "
+                         f"{dp['warm_up_ms']:g} ms before each request. The navigation group in the wheel loop's "
                          f"process: p99 {group['p99_us']:.0f} us, max {group['max_us']:.0f} us.")
         else:
             lines.append(f"Decisions inline (`--nav-decision inline`): the navigation group, decision included, in "

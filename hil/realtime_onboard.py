@@ -41,6 +41,7 @@ from interfaces.vda5050 import Topic, topic_key
 from interfaces.vda5050 import messages as vda_messages
 from interfaces.vda5050.validation import validate
 from interfaces.zenoh_transport import ZenohTransport
+from onboard.nav_node import DEFAULT_WARM_UP_MS
 from onboard.vehicle_computer import ONBOARD_GROUPS, OnboardComputer
 
 log = logging.getLogger(__name__)
@@ -65,7 +66,7 @@ class OnboardProcess:
                  zenoh_listen: Sequence[str] = (), *, spin_us: int = DEFAULT_SPIN_US,
                  phase_us: int = ONBOARD_PHASE_US, zenoh_mode: str = "peer",
                  can_wait_s: float = CAN_CONNECT_WAIT_S, mcap: Path | None = None,
-                 nav_decision: str = "process") -> None:
+                 nav_decision: str = "process", nav_warm_up_ms: float = DEFAULT_WARM_UP_MS) -> None:
         placements = {p.serial_number: p for p in scenario.agvs}
         if agv_id not in placements:
             raise ValueError(f"scenario {scenario.name!r} has no AGV {agv_id!r} (it has {', '.join(placements)})")
@@ -89,7 +90,8 @@ class OnboardProcess:
             config = onboard_config(scenario, placements[agv_id])
             # The navigation policy decides in its own process here (onboard/nav_decision.py, decision 67): in the
             # wheel loop's thread its decision (p99 4.4 ms) made the wheel loop's overruns.
-            config = replace(config, navigation=replace(config.navigation, decision=nav_decision))
+            config = replace(config, navigation=replace(config.navigation, decision=nav_decision,
+                                                        warm_up_ms=nav_warm_up_ms))
             self.computer = OnboardComputer(scenario.vehicle, config, self.bus, transport, self.clock)
             if self.recorder is not None:
                 self.recorder.watch_zenoh(self.session, [topic_key(config.manufacturer, agv_id, t)

@@ -145,6 +145,7 @@ class DecisionMaker:
         self.guard_config = guard
         self.guard: NavGuard | None = None
         self._generation: int | None = None
+        self._last_obs: npt.NDArray[np.float32] | None = None  # for warm_up
         self._field = ProtectiveField(spec.safety, spec.chassis, spec.scanner, spec.limits.max_speed_m_s)
         self._mount = (spec.scanner.mount_x_m, spec.scanner.mount_y_m)
         self.use_site_map(static_map)
@@ -175,6 +176,14 @@ class DecisionMaker:
             obs = self._build_residual_observations(obs, np.array(follower_twist), act)[0]
         return np.asarray(obs, dtype=np.float32)
 
+    def warm_up(self) -> None:
+        """A forward pass on the last decision's observation, its result dropped: the weights and the code's
+        path into the caches before the next decision (decision 67)."""
+        if self._last_obs is None:
+            return
+        with contextlib.suppress(Exception), self._inference_mode():
+            self.policy.twist(self._last_obs)
+
     def decide(self, req: DecisionRequest) -> DecisionResult:
         if req.generation != self._generation:
             self._generation = req.generation
@@ -188,6 +197,7 @@ class DecisionMaker:
         try:
             obs = self.observation(req.ranges_m, req.pose, req.velocity_body, req.goal_xy_m, req.previous_command,
                                    req.follower_twist)
+            self._last_obs = obs
             with self._inference_mode():
                 out = np.asarray(self.policy.twist(obs), dtype=np.float64).reshape(-1)
             if out.shape != (3,) or not np.isfinite(out).all():
@@ -276,8 +286,10 @@ class _SiteMap:
 
 
 def _serve(conn: multiprocessing.connection.Connection, weights: Path, budget_ms: float, spec: VehicleSpec,
-           variant: str | None, guard: GuardConfig | None) -> None:
-    """The decision process: requests in, results out, until None or the pipe closes."""
+           variant: str | None, guard: GuardConfig | None, warm_up_ms: float = 0.0) -> None:
+    """The decision process: requests in, results out, until None or the pipe closes. With `warm_up_ms`, a
+    forward pass on the last observation that long before the next request is due (one period after the
+    last), then polling for it: the decision then finds the weights in the caches and the CPU awake."""
     priority = _below_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C stops the parent, which then closes this one
     try:
@@ -287,8 +299,12 @@ def _serve(conn: multiprocessing.connection.Connection, weights: Path, budget_ms
         conn.send(_Failed(f"{type(exc).__name__}: {exc}" if not load_error else str(exc), load_error))
         return
     conn.send(_Ready(maker.variant, priority))
+    lead_ns = round(warm_up_ms * 1e6)
+    last_request_ns: int | None = None
     while True:
         try:
+            if lead_ns > 0 and last_request_ns is not None:
+                warm_before(conn, maker, last_request_ns + POLICY_PERIOD_US * 1000, lead_ns)
             msg = conn.recv()
         except (EOFError, OSError):
             return
@@ -297,17 +313,30 @@ def _serve(conn: multiprocessing.connection.Connection, weights: Path, budget_ms
         if isinstance(msg, _SiteMap):
             conn.send(maker.use_site_map(msg.static_map))
         else:
+            last_request_ns = time.monotonic_ns()
             conn.send(maker.decide(msg))
+
+
+def warm_before(conn: multiprocessing.connection.Connection, maker: DecisionMaker, due_ns: int, lead_ns: int) -> None:
+    """Wait for a message until `lead_ns` before `due_ns`; if none came, warm the forward pass up and poll
+    (no sleep: a halted vCPU wakes late) until one comes, or for at most twice the lead, then return."""
+    if conn.poll(max(due_ns - lead_ns - time.monotonic_ns(), 0) / 1e9):
+        return
+    maker.warm_up()
+    give_up_ns = due_ns + lead_ns
+    while not conn.poll(0) and time.monotonic_ns() < give_up_ns:
+        pass
 
 
 class DecisionProcess:
     """A `DecisionMaker` in its own process (spawned: a clean interpreter, whatever the parent's threads)."""
 
     def __init__(self, weights: Path, budget_ms: float, spec: VehicleSpec, variant: str | None,
-                 guard: GuardConfig | None, start_timeout_s: float = PROCESS_START_TIMEOUT_S) -> None:
+                 guard: GuardConfig | None, warm_up_ms: float = 0.0,
+                 start_timeout_s: float = PROCESS_START_TIMEOUT_S) -> None:
         ctx = multiprocessing.get_context("spawn")
         self._conn, child = ctx.Pipe()
-        self._process = ctx.Process(target=_serve, args=(child, weights, budget_ms, spec, variant, guard),
+        self._process = ctx.Process(target=_serve, args=(child, weights, budget_ms, spec, variant, guard, warm_up_ms),
                                     name="agv-nav-decision", daemon=True)
         self._process.start()
         child.close()

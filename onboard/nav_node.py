@@ -67,6 +67,7 @@ __all__ = ["DEFAULT_BUDGET_MS", "DEFAULT_HANDOVER_M", "GUARD_ACTUATION_DELAY_S",
 NAV_MODES = ("follower", "policy")
 DEFAULT_BUDGET_MS = 100.0  # issue 5: the hard budget of one decision
 DEFAULT_HANDOVER_M = 0.5  # the follower brings the vehicle to rest at the leg's stop node
+DEFAULT_WARM_UP_MS = 2.0  # decision process: caches warm and the CPU awake when the request comes (decision 67)
 NAV_POLICY_INFO_TYPE = "navigationPolicy"  # state.information: inferences, misses, latency
 
 
@@ -80,6 +81,7 @@ class NavigationConfig:
     variant: str | None = None  # when given, the weights file must be of this variant
     handover_m: float = DEFAULT_HANDOVER_M
     decision: str = "inline"  # where a decision runs: "inline" (lockstep) or "process" (real time; nav_decision)
+    warm_up_ms: float = DEFAULT_WARM_UP_MS  # process: warm the forward pass up this long before a request is due
 
     def __post_init__(self) -> None:
         if self.mode not in NAV_MODES:
@@ -90,6 +92,8 @@ class NavigationConfig:
             raise ValueError(f"navigation budget_ms must be positive, got {self.budget_ms}")
         if not (math.isfinite(self.handover_m) and self.handover_m >= 0.0):
             raise ValueError(f"navigation handover_m must be >= 0, got {self.handover_m}")
+        if not (math.isfinite(self.warm_up_ms) and 0.0 <= self.warm_up_ms < POLICY_PERIOD_US / 2e3):
+            raise ValueError(f"navigation warm_up_ms must be in [0, {POLICY_PERIOD_US / 2e3:g}), got {self.warm_up_ms}")
         if self.decision not in DECISION_MODES:
             raise ValueError(f"navigation decision {self.decision!r}: expected one of {DECISION_MODES}")
 
@@ -114,7 +118,8 @@ class NavNode:
             if policy is not None:
                 raise ValueError("a decision process loads its policy from the weights file; pass none")
             assert config.weights is not None  # NavigationConfig requires it for mode "policy"
-            self._process = DecisionProcess(config.weights, config.budget_ms, spec, config.variant, guard)
+            self._process = DecisionProcess(config.weights, config.budget_ms, spec, config.variant, guard,
+                                            config.warm_up_ms)
             self._variant = self._process.variant
         else:
             self._maker = DecisionMaker(config.weights, config.budget_ms, spec, policy, config.variant, clock_ns, guard)
@@ -355,6 +360,7 @@ class NavNode:
             **({} if self._process is None else {
                 "decision_process": {"busy_slots": self.busy_slots, "failure": self._process.failure,
                                      "priority": self._process.priority, "pid": self._process.pid,
+                                     "warm_up_ms": self.config.warm_up_ms,
                                      "response_us": _percentiles_us(self.response_ns)}}),
             "guard": None if not self.guarded else {
                 "steps": self.guard_steps, "replaced": self.guard_replaced, "choices": dict(self.guard_choices),

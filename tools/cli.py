@@ -174,6 +174,9 @@ def _add_realtime_parsers(commands: argparse._SubParsersAction[argparse.Argument
     orun.add_argument("--nav-decision", choices=("process", "inline"), default="process",
                       help="where the navigation policy decides (scenario `navigation: {mode: policy}`): a process of "
                       "its own one real-time priority below this one (default), or inline in the navigation group")
+    orun.add_argument("--nav-warm-up-ms", type=float, default=2.0, metavar="MS",
+                      help="decision process: a forward pass this long before each request is due, so that the "
+                      "decision finds warm caches (default 2; 0: off)")
     for p in (pserve, orun):
         p.add_argument("--duration-s", type=float, help="stop after this long (default: until SIGINT/SIGTERM)")
         p.add_argument("--summary", type=Path, help="write the run summary (JSON) here at the end")
@@ -218,7 +221,7 @@ def _realtime(args: argparse.Namespace) -> int:
 
         server = OnboardProcess(scenario, args.agv_id, args.can, args.zenoh, args.zenoh_listen, spin_us=args.spin_us,
                                 phase_us=args.phase_us, zenoh_mode=args.zenoh_mode, mcap=args.mcap,
-                                nav_decision=args.nav_decision)
+                                nav_decision=args.nav_decision, nav_warm_up_ms=args.nav_warm_up_ms)
         print(f"agv onboard run: {args.agv_id} on {server.can_spec}, Zenoh {args.zenoh}", flush=True)
     server.priority = priority
     try:

@@ -4,19 +4,22 @@ cycle later; its budget, a dead process and a bad weights file; the guard runs i
 from __future__ import annotations
 
 import math
+import multiprocessing
 import os
 import signal
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 import pytest
 import torch
 
 from interfaces.vehicle import load_vehicle
-from onboard.nav_decision import POLICY_PERIOD_US
+from onboard.nav_decision import POLICY_PERIOD_US, DecisionMaker, DecisionRequest, warm_before
 from onboard.nav_node import NavigationConfig, NavNode
-from onboard.nav_policy import Actor, PolicyLoadError, action_limits, obs_dim, save_policy
+from onboard.nav_policy import Actor, PolicyLoadError, action_limits, load_policy, obs_dim, save_policy
 from onboard.route_follower import RouteFollower, Waypoint
 from onboard.static_map import StaticMap
 
@@ -135,3 +138,41 @@ def test_the_hybrids_guard_runs_in_the_decision_process(tmp_path: Path) -> None:
         assert guard["steps"] == 1 and guard["replaced"] == 1
     finally:
         node.close()
+
+
+class _CountingPolicy:
+    """The shipped policy, counting its forward passes."""
+
+    def __init__(self) -> None:
+        self.inner = load_policy(WEIGHTS, SPEC.limits)
+        self.act = self.inner.act
+        self.calls = 0
+
+    def twist(self, obs: npt.NDArray[np.float32]) -> npt.NDArray[np.float64]:
+        self.calls += 1
+        return self.inner.twist(obs)
+
+
+def test_the_warm_up_runs_a_forward_pass_before_the_request_is_due_and_waits_for_it() -> None:
+    policy = _CountingPolicy()
+    maker = DecisionMaker(WEIGHTS, 100.0, SPEC, policy)
+    maker.warm_up()
+    assert policy.calls == 0  # nothing to warm before the first decision
+    req = DecisionRequest(1, 0, tuple(_scan()), POSE, VELOCITY, GOAL, STOP, _follower_twist(), (0.0, 0.0, 0.0), False)
+    first = maker.decide(req)
+    assert policy.calls == 1
+    ours, theirs = multiprocessing.Pipe()
+    try:
+        # No request comes: the forward pass runs at due - lead, then it polls until due + lead and gives up.
+        start = time.monotonic_ns()
+        warm_before(ours, maker, due_ns=start + 20_000_000, lead_ns=5_000_000)
+        waited_ms = (time.monotonic_ns() - start) / 1e6
+        assert policy.calls == 2 and 24.0 <= waited_ms < 1000.0
+        assert maker.decide(replace(req, job=2)).twist == first.twist  # the warm-up changed nothing
+        # A request already waiting: no warm-up, it is taken at once.
+        theirs.send("request")
+        warm_before(ours, maker, due_ns=time.monotonic_ns() + 20_000_000, lead_ns=5_000_000)
+        assert policy.calls == 3 and ours.recv() == "request"
+    finally:
+        ours.close()
+        theirs.close()
