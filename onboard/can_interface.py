@@ -21,6 +21,11 @@ class CanInterface:
         self.send_errors = 0
         self.receive_errors = 0
         self._handlers: list[Callable[[int, bytes, int], bool]] = []
+        # One message object per identifier, refilled for each send: building a can.Message was a fifth of
+        # the wheel loop's send cost (issue 4). python-can's buses take the frame's contents at send() (the
+        # lockstep channel, the virtual bus and the recorder copy them; SocketCAN packs a frame), so none
+        # sees a later refill.
+        self._tx_messages: dict[int, can.Message] = {}
 
     def route_to(self, master: CanopenMaster, sensors: SensorFrames) -> None:
         self._handlers = [master.handle, sensors.handle]
@@ -30,8 +35,15 @@ class CanInterface:
         self._handlers.append(handler)
 
     def send(self, cob_id: int, data: bytes) -> None:
+        msg = self._tx_messages.get(cob_id)
+        if msg is None:
+            msg = self._tx_messages[cob_id] = can.Message(arbitration_id=cob_id, data=data, is_extended_id=False,
+                                                          check=False)
+        else:
+            msg.data = bytearray(data)  # as can.Message keeps it
+            msg.dlc = len(data)
         try:
-            self.bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False, check=False))
+            self.bus.send(msg)
             self.frames_sent += 1
         except can.CanError:
             # A full transmit queue or a bus-off controller: the frame is lost; the watchdogs see it.
@@ -48,14 +60,15 @@ class CanInterface:
     def poll(self, now_us: int) -> int:
         """Deliver every frame that has arrived; returns how many."""
         n = 0
-        while (msg := self._recv()) is not None:
+        recv, handlers = self._recv, self._handlers
+        while (msg := recv()) is not None:
             n += 1
             if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
                 self.frames_invalid += 1
                 continue
             data = bytes(msg.data)
             cob_id = msg.arbitration_id
-            for handler in self._handlers:
+            for handler in handlers:
                 if handler(cob_id, data, now_us):
                     break
             else:

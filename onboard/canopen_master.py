@@ -31,6 +31,13 @@ _EMCY = struct.Struct("<HB5s")
 PDO_TIMEOUT_CYCLES = 4  # SYNCs sent without a drive's TPDO1 answer before its wheel speed counts as lost
 # What a drive may show while a quick stop is asked for: not yet latched, ramping, or stopped (option code 2).
 _QUICK_STOP_STATES = (DriveState.OPERATION_ENABLED, DriveState.QUICK_STOP_ACTIVE, DriveState.SWITCH_ON_DISABLED)
+# The controlwords as plain ints, converted once (int() of an IntEnum member on every drive and cycle added up).
+_CW_QUICK_STOP = int(Controlword.QUICK_STOP)
+_CW_FAULT_RESET = int(Controlword.FAULT_RESET)
+_CW_SHUTDOWN = int(Controlword.SHUTDOWN)
+_CW_SWITCH_ON = int(Controlword.SWITCH_ON)
+_CW_ENABLE_OPERATION = int(Controlword.ENABLE_OPERATION)
+_COB_TPDO1_BASE = layout.COB_TPDO1_BASE
 
 
 class MasterPhase(Enum):
@@ -107,6 +114,10 @@ class CanopenMaster:
         self._rpdo = layout.rpdo1()
         self._tpdo1 = layout.tpdo1()
         self._tpdo2 = layout.tpdo2()
+        # Bound once: the wheel loop packs four RPDOs and unpacks four TPDO1s per cycle.
+        self._rpdo_pack = self._rpdo.packer.pack
+        self._tpdo1_unpack = self._tpdo1.packer.unpack_from
+        self._tpdo1_size = self._tpdo1.packer.size
         self._configured_at_us: int | None = None
         self._resets = 0
         self.quick_stop_requested = False
@@ -114,19 +125,20 @@ class CanopenMaster:
     # -- receive -----------------------------------------------------------------------------------
     def handle(self, cob_id: int, data: bytes, now_us: int) -> bool:
         """Consume a frame addressed to the master; False if it is not one of the drives' frames."""
-        function, node_id = layout.node_of(cob_id)
+        function, node_id = cob_id & 0x780, cob_id & 0x07F  # layout.node_of, inlined: four TPDO1s per cycle
         drive = self.drives.get(node_id)
         if drive is None:
             return False
-        if function == layout.COB_TPDO1_BASE:
-            if len(data) != self._tpdo1.packer.size:
-                self.stats.malformed_frames += 1
+        if function == _COB_TPDO1_BASE:
+            stats = self.stats
+            if len(data) != self._tpdo1_size:
+                stats.malformed_frames += 1
                 return True
-            drive.position_counts, drive.velocity_counts_s = self._tpdo1.unpack(data)
+            drive.position_counts, drive.velocity_counts_s = self._tpdo1_unpack(data)
             drive.tpdo1_us = now_us
-            drive.tpdo1_after_syncs = self.stats.syncs_sent
+            drive.tpdo1_after_syncs = stats.syncs_sent
             drive.tpdo1_count += 1
-            self.stats.tpdos_received += 1
+            stats.tpdos_received += 1
         elif function == layout.COB_TPDO2_BASE:
             if len(data) != self._tpdo2.packer.size:
                 self.stats.malformed_frames += 1
@@ -297,34 +309,42 @@ class CanopenMaster:
         if phase in (MasterPhase.ENABLING, MasterPhase.OPERATIONAL, MasterPhase.FAULT):
             # Looked up once per cycle, not per drive: nothing below changes them (200 Hz, issue 4's cost).
             torque_on = phase is MasterPhase.OPERATIONAL and not self.quick_stop_requested
+            # Every drive gets the quick stop in FAULT or while asked for (`_controlword_for`, hoisted).
+            stopping = phase is MasterPhase.FAULT or self.quick_stop_requested
             limit = self.config.max_torque_permille
-            drives, send, pack, stats = self.drives, self._send, self._rpdo.pack, self.stats
+            drives, send, pack, stats = self.drives, self._send, self._rpdo_pack, self.stats
+            rpdo_base, isfinite = layout.COB_RPDO1_BASE, math.isfinite
             for i, nid in enumerate(self._order):
                 d = drives[nid]
-                controlword = self._controlword_for(d)
+                if stopping:
+                    controlword = _CW_QUICK_STOP
+                elif d.drive_state is DriveState.OPERATION_ENABLED:
+                    controlword = _CW_ENABLE_OPERATION  # `_controlword_for`'s last case, the usual one
+                else:
+                    controlword = self._controlword_for(d)
                 torque = 0
                 demand_nm = float(torques_nm[i])
-                if torque_on and d.rated_torque_nm and math.isfinite(demand_nm):
+                if torque_on and d.rated_torque_nm and isfinite(demand_nm):
                     torque = max(-limit, min(limit, round(demand_nm * 1000.0 / d.rated_torque_nm)))
-                send(layout.COB_RPDO1_BASE + nid, pack(controlword, torque))
-                stats.rpdos_sent += 1
+                send(rpdo_base + nid, pack(controlword, torque))
+            stats.rpdos_sent += len(self._order)
         if self.phase is not MasterPhase.WAITING_BOOT and self.phase is not MasterPhase.RESETTING:
             self._send(layout.COB_SYNC, b"")
             self.stats.syncs_sent += 1
 
     def _controlword_for(self, d: DriveStatus) -> int:
         if self.phase is MasterPhase.FAULT or self.quick_stop_requested:
-            return int(Controlword.QUICK_STOP)
+            return _CW_QUICK_STOP
         state = d.drive_state
         if state is DriveState.FAULT:
             # fault reset acts on a rising edge of bit 7: alternate 0 and 0x80
             d.fault_reset_toggle = not d.fault_reset_toggle
-            return int(Controlword.FAULT_RESET) if d.fault_reset_toggle else 0
+            return _CW_FAULT_RESET if d.fault_reset_toggle else 0
         if state is DriveState.SWITCH_ON_DISABLED:
-            return int(Controlword.SHUTDOWN)
+            return _CW_SHUTDOWN
         if state is DriveState.READY_TO_SWITCH_ON:
-            return int(Controlword.SWITCH_ON)
-        return int(Controlword.ENABLE_OPERATION)
+            return _CW_SWITCH_ON
+        return _CW_ENABLE_OPERATION
 
     # -- the vehicle's requests -----------------------------------------------------------------------
     def request_quick_stop(self, active: bool, now_us: int) -> None:

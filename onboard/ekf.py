@@ -170,6 +170,7 @@ class PlanarEkf:
             [params.odometry_velocity_std_m_s**2] * 2 + [params.odometry_yaw_rate_std_rad_s**2]
         )
         self._r_gyro = np.array([[params.gyro_std_rad_s**2]])
+        self._r_gyro_var = float(self._r_gyro[0, 0])
         # The fused noise matrices of the usual updates (odometry not slipping), built once rather than
         # on every cycle: keyed by (odometry fused, gyro fused); the same values as built per update.
         odometry_var, gyro_var = np.diag(self._r_odometry), np.diag(self._r_gyro)
@@ -184,6 +185,8 @@ class PlanarEkf:
         )
         # With the accelerometer as input the velocities are driven by its sample noise instead.
         self._qc_imu = np.diag([0.0, 0.0, 0.0, 0.0, 0.0, params.yaw_accel_noise_rad_s2**2, *bias_walk])
+        self._qc_dt_s = math.nan  # the step length of the two products below (NaN: none yet)
+        self._qc_dt, self._qc_imu_dt = self._qc * 0.0, self._qc_imu * 0.0
         self.slip_events = 0  # onsets of slip
         self.slip_time_s = 0.0  # time spent slipping, at the estimation rate
         self.slip_resets = 0
@@ -237,7 +240,8 @@ class PlanarEkf:
         """Propagate over dt_s; with the accelerometer's body-frame sample (m/s^2), the velocity follows it."""
         if not dt_s > 0.0:
             raise ValueError(f"dt_s must be positive, got {dt_s}")
-        x = self._kf.x[:, 0].tolist()  # plain floats: the same arithmetic as on numpy scalars, faster
+        kf = self._kf
+        x = kf.x[:, 0].tolist()  # plain floats: the same arithmetic as on numpy scalars, faster
         yaw, vx, vy, wz = x[YAW], x[VX], x[VY], x[YAW_RATE]
         c, s = math.cos(yaw), math.sin(yaw)
         # A = d f / d x of the continuous model; the Euler step x + f(x) dt has Jacobian I + A dt.
@@ -245,20 +249,25 @@ class PlanarEkf:
         A[X, YAW], A[X, VX], A[X, VY] = -vx * s - vy * c, c, -s
         A[Y, YAW], A[Y, VX], A[Y, VY] = vx * c - vy * s, s, c
         A[YAW, YAW_RATE] = 1.0
-        qc = self._qc
         accel: tuple[float, float] | None = None
-        if accel_body_m_s2 is not None:
+        if dt_s != self._qc_dt_s:  # Qc dt, the same product for the same step (every cycle in lockstep)
+            self._qc_dt_s, self._qc_dt, self._qc_imu_dt = dt_s, self._qc * dt_s, self._qc_imu * dt_s
+        if accel_body_m_s2 is None:
+            qc, qc_dt = self._qc, self._qc_dt
+        else:
             # The accelerometer reads the body velocity's rate plus the transport term w x v:
             # dvx/dt = ax - bx + w vy, dvy/dt = ay - by - w vx.
             ax, ay = accel_body_m_s2
             accel = (ax - x[ACCEL_BIAS_X] + wz * vy, ay - x[ACCEL_BIAS_Y] - wz * vx)
             A[VX, VY], A[VX, YAW_RATE], A[VX, ACCEL_BIAS_X] = wz, vy, -1.0
             A[VY, VX], A[VY, YAW_RATE], A[VY, ACCEL_BIAS_Y] = -wz, -vx, -1.0
-            qc = self._qc_imu
+            qc, qc_dt = self._qc_imu, self._qc_imu_dt
         # Discrete Q from the density by the series of exp(A t) Qc exp(A t)^T integrated over dt: the
         # dt² and dt³ terms carry the velocity noise into position and yaw (the constant-velocity Q).
+        # Halving is exact, so (M dt²) / 2 = M (dt² / 2): one numpy call fewer, the same bits.
         A_qc = A @ qc  # twice in the series: computed once (the same product, so the same bits)
-        Q = qc * dt_s + (A_qc + qc @ A.T) * dt_s**2 / 2.0 + A_qc @ A.T * dt_s**3 / 3.0
+        A_T = A.T
+        Q = qc_dt + (A_qc + qc @ A_T) * (dt_s**2 / 2.0) + A_qc @ A_T * dt_s**3 / 3.0
         if accel is None:
             self._odometry_history.clear()  # the differential test needs the accelerometer throughout
         else:
@@ -267,15 +276,23 @@ class PlanarEkf:
             # One sample's noise held over the step: a velocity error of accel_input_std dt.
             Q[VX, VX] += (self.params.accel_input_std_m_s2 * dt_s) ** 2
             Q[VY, VY] += (self.params.accel_input_std_m_s2 * dt_s) ** 2
-        self._kf.F = self._identity + A * dt_s
-        self._kf.Q = Q
-        self._kf.dt_s = dt_s
-        self._kf.accel = accel
-        # filterpy's predict (its P = F P F^T + Q, the same expression) without the copies of the prior
-        # it keeps for its own update, which `_update` does not use.
-        kf = self._kf
-        kf.predict_x()
-        kf.P = np.dot(kf.F, kf.P).dot(kf.F.T) + kf.Q
+        F = self._identity + A * dt_s
+        kf.F = F
+        kf.Q = Q
+        kf.dt_s = dt_s
+        kf.accel = accel
+        # The state prediction of `_BodyVelocityEkf.predict_x` on the floats above (the same operations
+        # in the same order), then filterpy's P = F P F^T + Q, without the copies of the prior its
+        # predict keeps for its own update, which `_update` does not use.
+        new = x.copy()
+        new[X] = x[X] + (vx * c - vy * s) * dt_s
+        new[Y] = x[Y] + (vx * s + vy * c) * dt_s
+        new[YAW] = wrap_angle_rad(yaw + wz * dt_s)
+        if accel is not None:
+            new[VX] = vx + accel[0] * dt_s
+            new[VY] = vy + accel[1] * dt_s
+        kf.x = np.array(new, dtype=np.float64).reshape(STATE_DIM, 1)
+        kf.P = np.dot(F, kf.P).dot(F.T) + Q
         self._time_s += dt_s
         if self._slip_since_s is not None:
             self.slip_time_s += dt_s
@@ -292,22 +309,27 @@ class PlanarEkf:
         update: each is gated on the prediction alone, the accepted ones are fused together (the same
         estimate as fusing them one after the other, their noises being independent, at half the cost).
         Returns (odometry accepted, gyro accepted), None for a measurement not given."""
-        x, P = self._kf.x[:, 0], self._kf.P
-        zs: list[np.ndarray] = []
+        kf = self._kf
+        P = kf.P
+        # The state as plain floats: the innovations z - H x element by element. H only selects (and adds
+        # the yaw rate and the gyro bias, two terms), so each is the same IEEE operation the matrix product
+        # did, and the update takes them as they are instead of computing z - H x again.
+        x = kf.x[:, 0].tolist()
+        innovations: list[float] = []
         rows: list[np.ndarray] = []
         noises: list[np.ndarray] = []
         odometry_ok: bool | None = None
         gyro_ok: bool | None = None
         if odometry is not None:
             # H selects vx, vy and the yaw rate: S is a block of P, the innovation a slice of x.
-            z_odometry = np.array(odometry, dtype=np.float64)
-            innovation = z_odometry - x[VX:YAW_RATE + 1]
+            odometry_innovation = [odometry[0] - x[VX], odometry[1] - x[VY], odometry[2] - x[YAW_RATE]]
+            innovation = np.array(odometry_innovation)
             S = P[VX:YAW_RATE + 1, VX:YAW_RATE + 1] + self._r_odometry
             nis = float(innovation @ _solve(S, innovation))
-            if self._kf.accel is not None:
+            if kf.accel is not None:
                 self._detect_slip(nis > self._slip_threshold
                                   or self._velocity_change_disagrees(odometry[0], odometry[1]),
-                                  innovation.reshape(3, 1))
+                                  odometry_innovation)
             else:
                 # Without the accelerometer the wheels are the only measure of the velocity: nothing to
                 # check them against but the gate.
@@ -318,26 +340,28 @@ class PlanarEkf:
                 nis = float(innovation @ _solve(S - self._r_odometry + R, innovation))
             odometry_ok = nis <= self._odometry_threshold
             if odometry_ok:
-                zs.append(z_odometry)
+                innovations += odometry_innovation
                 rows.append(_H_ODOMETRY)
                 noises.append(R)
             else:
                 self.rejected_odometry += 1
         if gyro_rad_s is not None:
             innovation_g = gyro_rad_s - (x[YAW_RATE] + x[GYRO_BIAS])
-            s_g = P[YAW_RATE, YAW_RATE] + 2.0 * P[YAW_RATE, GYRO_BIAS] + P[GYRO_BIAS, GYRO_BIAS] + self._r_gyro[0, 0]
+            item = P.item
+            s_g = item(YAW_RATE, YAW_RATE) + 2.0 * item(YAW_RATE, GYRO_BIAS) + item(GYRO_BIAS, GYRO_BIAS) \
+                + self._r_gyro_var
             gyro_ok = bool(innovation_g * innovation_g / s_g <= self._gyro_threshold)
             if gyro_ok:
-                zs.append(np.array([gyro_rad_s]))
+                innovations.append(innovation_g)
                 rows.append(_H_GYRO)
                 noises.append(self._r_gyro)
             else:
                 self.rejected_gyro += 1
-        if zs:
+        if rows:
             H = rows[0] if len(rows) == 1 else _H_ODOMETRY_GYRO
             R_fused = self._r_fused[(bool(odometry_ok), bool(gyro_ok))] if not (odometry_ok and self.slipping) \
                 else np.diag(np.concatenate([np.diag(n) for n in noises]))
-            self._update(np.concatenate(zs).reshape(-1, 1), H, R_fused)
+            self._update_innovation(np.array(innovations).reshape(-1, 1), H, R_fused)
         return odometry_ok, gyro_ok
 
     def _velocity_change_disagrees(self, vx_m_s: float, vy_m_s: float) -> bool:
@@ -354,7 +378,7 @@ class PlanarEkf:
         residual_y = (odometry[1] - odometry0[1]) - (inertial[1] - inertial0[1])
         return bool(math.hypot(residual_x, residual_y) > self.params.slip_delta_threshold_m_s)
 
-    def _detect_slip(self, disagrees: bool, innovation: np.ndarray) -> None:
+    def _detect_slip(self, disagrees: bool, innovation: list[float]) -> None:
         p = self.params
         if disagrees:
             self._slip_seen_s = self._time_s
@@ -364,7 +388,7 @@ class PlanarEkf:
             elif self._time_s - self._slip_since_s > p.slip_max_s:
                 # The wheels cannot slip this long at a stretch: the predicted velocity is what is off.
                 for i, state in enumerate((VX, VY, YAW_RATE)):
-                    self._kf.P[state, state] += float(innovation[i, 0]) ** 2
+                    self._kf.P[state, state] += innovation[i] ** 2
                 self.slip_resets += 1
                 self._slip_since_s = None
             return
@@ -422,19 +446,24 @@ class PlanarEkf:
         """The Kalman update of filterpy's state (x, P) in Joseph form. Done here rather than by
         ExtendedKalmanFilter.update, which recomputes S and its inverse and copies the state three
         times: 60 us of the 100 Hz estimation group, on each of its updates."""
+        self._update_innovation(z - H @ self._kf.x, H, R)
+
+    def _update_innovation(self, innovation: np.ndarray, H: np.ndarray, R: np.ndarray) -> None:
+        """`_update` given the innovation z - H x (a column)."""
         kf = self._kf
-        PHt = kf.P @ H.T
+        P = kf.P
+        PHt = P @ H.T
         S = H @ PHt + R
         K = _solve(S, PHt.T).T  # S is symmetric: K = P H^T S^-1
-        kf.x = kf.x + K @ (z - H @ kf.x)
+        x = kf.x + K @ innovation
         I_KH = self._identity - K @ H
-        kf.P = I_KH @ kf.P @ I_KH.T + K @ R @ K.T
-        kf.x[YAW, 0] = wrap_angle_rad(float(kf.x[YAW, 0]))
+        kf.P = I_KH @ P @ I_KH.T + K @ R @ K.T
+        # The yaw wrapped and np.clip on the two biases, as plain floats (min/max keep a NaN as np.clip does).
         limit = self.params.accel_bias_limit_m_s2
-        # np.clip on the two biases, as plain floats (min/max keep a NaN as np.clip does).
-        x = kf.x
+        x[YAW, 0] = wrap_angle_rad(float(x[YAW, 0]))
         x[ACCEL_BIAS_X, 0] = min(max(float(x[ACCEL_BIAS_X, 0]), -limit), limit)
         x[ACCEL_BIAS_Y, 0] = min(max(float(x[ACCEL_BIAS_Y, 0]), -limit), limit)
+        kf.x = x
 
     @property
     def x_m(self) -> float:

@@ -26,11 +26,15 @@ class MecanumKinematics:
 
     def inverse(self, vx_m_s: float, vy_m_s: float, yaw_rate_rad_s: float) -> np.ndarray:
         """Wheel speeds (rad/s) that produce the body twist."""
+        return np.array(self.inverse_list(vx_m_s, vy_m_s, yaw_rate_rad_s), dtype=np.float64)
+
+    def inverse_list(self, vx_m_s: float, vy_m_s: float, yaw_rate_rad_s: float) -> list[float]:
+        """`inverse` as four plain floats: each speed is (the sum) / r, the IEEE operations the array code
+        did element by element, so the same bits with one numpy call instead of two."""
         kw = self.k_m * yaw_rate_rad_s
-        return np.array(
-            [vx_m_s - vy_m_s - kw, vx_m_s + vy_m_s + kw, vx_m_s + vy_m_s - kw, vx_m_s - vy_m_s + kw],
-            dtype=np.float64,
-        ) / self.radius_m
+        r = self.radius_m
+        return [(vx_m_s - vy_m_s - kw) / r, (vx_m_s + vy_m_s + kw) / r, (vx_m_s + vy_m_s - kw) / r,
+                (vx_m_s - vy_m_s + kw) / r]
 
     def forward(self, wheel_speeds_rad_s: np.ndarray) -> tuple[float, float, float]:
         """Body twist from wheel speeds: the least-squares fit, exact when the four speeds agree."""

@@ -43,6 +43,10 @@ class MarkerCheck:
         self._last_refused: CheckedRead | None = None
         self._last_time_us: int | None = None
 
+    def already_checked(self, reading: MarkerReading) -> bool:
+        """Whether `check` has seen this reading (it would return None): the caller need not fetch a pose."""
+        return reading.time_us == self._last_time_us
+
     def check(self, reading: MarkerReading, x_m: float, y_m: float, yaw_rad: float) -> CheckedRead | None:
         """Checks a reading once (None when this reading was already checked), given the pose estimate."""
         if reading.time_us == self._last_time_us:

@@ -173,28 +173,41 @@ class ProtectiveField:
         if nearest <= self.stopping_distance_m(speed_m_s):
             return FieldVerdict(FieldState.PROTECTIVE, 0.0, nearest)
         reach = self.warning_distance_m - margin
-        in_reach = [t <= reach for t in travel]
         static_map = self.static_map
         if pose is None or static_map is None or not px:
-            warned = [t for t, inside in zip(travel, in_reach, strict=True) if inside]
+            warned = [t for t in travel if t <= reach]
         else:
             hx, hy = self.half_length_m, self.half_width_m
             front = hx * abs(ux) + hy * abs(uy)
             wide = hx * abs(uy) + hy * abs(ux) + margin + self.safety.warning_lateral_m
-            ahead, near_lane = [], []
-            for x, y in zip(px, py, strict=True):
+            # One pass over the returns: which could warn (in reach of the lane, or near it ahead), in
+            # index order; the map is asked about those only.
+            candidates: list[int] = []
+            in_reach: list[bool] = []
+            ahead: list[float] = []
+            near_lane: list[bool] = []
+            for i, (x, y, t) in enumerate(zip(px, py, travel, strict=True)):
                 a = (x * ux + y * uy) - front
-                ahead.append(a)
-                near_lane.append(a > 0.0 and a <= reach and abs(-x * uy + y * ux) <= wide)
-            candidates = [i for i, (r, n) in enumerate(zip(in_reach, near_lane, strict=True)) if r or n]
-            unexpected = [False] * len(px)
+                near = a > 0.0 and a <= reach and abs(-x * uy + y * ux) <= wide
+                inside = t <= reach
+                if inside or near:
+                    candidates.append(i)
+                    in_reach.append(inside)
+                    ahead.append(a)
+                    near_lane.append(near)
+            warned = []
             if candidates:
-                index = np.array(candidates, dtype=np.intp)
-                wx, wy = static_map.to_world(px_array[index], py_array[index], *pose)
-                for i, explained in zip(candidates, static_map.explained(wx, wy).tolist(), strict=True):
-                    unexpected[i] = not explained
-            warned = [t for t, r, u in zip(travel, in_reach, unexpected, strict=True) if r and u]
-            warned += [a for a, n, u in zip(ahead, near_lane, unexpected, strict=True) if u and n]
+                # `static_map.to_world` on the candidates, as plain floats: the same expressions element
+                # by element, ((x + c px) - s py, (y + s px) + c py), without eight numpy calls.
+                x0, y0, yaw = pose
+                c, s = math.cos(yaw), math.sin(yaw)
+                wx = [x0 + c * px[i] - s * py[i] for i in candidates]
+                wy = [y0 + s * px[i] + c * py[i] for i in candidates]
+                explained = static_map.explained(np.array(wx, dtype=np.float64),
+                                                 np.array(wy, dtype=np.float64)).tolist()
+                # The travels first, then the distances ahead, each in index order (as over the whole scan).
+                warned = [travel[i] for i, r, e in zip(candidates, in_reach, explained, strict=True) if r and not e]
+                warned += [a for a, n, e in zip(ahead, near_lane, explained, strict=True) if n and not e]
         if warned:
             return FieldVerdict(FieldState.WARNING, self.safety.warning_speed_m_s, _min_as_numpy(warned))
         return FieldVerdict(FieldState.CLEAR, math.inf, nearest if math.isfinite(nearest) else None)
@@ -214,6 +227,23 @@ def _box_travel_floats(px: list[float], py: list[float], ux: float, uy: float, h
     use_x, use_y = abs(ux) >= 1e-12, abs(uy) >= 1e-12
     inf = math.inf
     out = []
+    if use_x and use_y:
+        # The usual case, the loop below with both axes in use, unrolled: after the x axis the leave
+        # distance is its high end (inf < high never holds but for high = inf, which it then is).
+        for x, y in zip(px, py, strict=True):
+            a, b = (x - half_x_m) / ux, (x + half_x_m) / ux
+            low = a if a < b else b
+            leave = a if a > b else b
+            enter = 0.0 if low < 0.0 else low
+            a, b = (y - half_y_m) / uy, (y + half_y_m) / uy
+            low = a if a < b else b
+            high = a if a > b else b
+            if not enter > low:
+                enter = low
+            if not leave < high:
+                leave = high
+            out.append(enter if leave >= enter else inf)
+        return out
     for x, y in zip(px, py, strict=True):
         enter, leave = 0.0, inf
         if use_x:

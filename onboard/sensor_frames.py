@@ -4,13 +4,97 @@ header and range frames."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
+
+from cantools.database.conversion import IdentityConversion, LinearConversion, LinearIntegerConversion
 
 from interfaces import rates
 from interfaces.can import layout
 
 SCAN_STALE_PERIODS = 2.5  # one lost scan is tolerated, two are not (250 ms at 10 Hz)
+
+# (name, shift, mask, sign bit or 0, scale, offset, None for a linear scaling or the conversion to call)
+_Field = tuple[str, int, int, int, Any, Any, Callable[[Any, bool], Any] | None]
+
+
+def _fields(signals: list[Any], scaling: bool) -> list[_Field] | None:
+    out: list[_Field] = []
+    for sig in signals:
+        if sig.byte_order != "little_endian" or sig.conversion.is_float:
+            return None
+        conversion = sig.conversion
+        inner = getattr(conversion, "_conversion", conversion)  # a NamedSignalConversion scales by its inner one
+        sign = 1 << (sig.length - 1) if sig.is_signed else 0
+        if not scaling or type(inner) is IdentityConversion:
+            out.append((sig.name, sig.start, (1 << sig.length) - 1, sign, 1, 0, _identity))
+        elif type(inner) in (LinearConversion, LinearIntegerConversion):
+            out.append((sig.name, sig.start, (1 << sig.length) - 1, sign, inner.scale, inner.offset, None))
+        else:
+            out.append((sig.name, sig.start, (1 << sig.length) - 1, sign, 1, 0, conversion.raw_to_scaled))
+    return out
+
+
+def _identity(raw: Any, _decode_choices: bool) -> Any:
+    return raw
+
+
+class FrameDecoder:
+    """`message.decode(data, decode_choices=False, scaling=...)` of cantools for the sensors' frames, the same
+    values (each a raw value, or raw * scale + offset as cantools computes it) in the same key order, at a
+    fraction of its cost: little-endian integer signals read from one int, one multiplexer level. A frame
+    layout outside that (big-endian or float signals, nested multiplexers) is left to cantools. The caller
+    checks the length (cantools' decode of a frame of its length cannot fail)."""
+
+    def __init__(self, message: Any, scaling: bool = True) -> None:
+        self._message = message
+        self._scaling = scaling
+        plain = [s for s in message.signals if s.multiplexer_ids is None]
+        muxed = [s for s in message.signals if s.multiplexer_ids is not None]
+        multiplexers = [s for s in plain if s.is_multiplexer]
+        self._fields = _fields(plain, scaling)
+        self._mux_name: str | None = None
+        self._by_mux: dict[int, list[_Field]] = {}
+        ok = self._fields is not None and len(multiplexers) <= 1
+        if ok and multiplexers:
+            mux = multiplexers[0]
+            self._mux_name = mux.name
+            ids = sorted({i for s in muxed for i in s.multiplexer_ids})
+            for i in ids:
+                fields = _fields([s for s in muxed if i in s.multiplexer_ids and s.multiplexer_signal == mux.name],
+                                 scaling)
+                if fields is None or any(s.is_multiplexer for s in muxed):
+                    ok = False
+                    break
+                self._by_mux[i] = fields
+        elif muxed:
+            ok = False
+        self.fast = ok
+
+    def decode(self, data: bytes) -> dict[str, Any]:
+        if not self.fast:
+            decoded: dict[str, Any] = self._message.decode(data, decode_choices=False, scaling=self._scaling)
+            return decoded
+        bits = int.from_bytes(data, "little")
+        out: dict[str, Any] = {}
+        assert self._fields is not None
+        _read(bits, self._fields, out)
+        if self._mux_name is not None:
+            fields = self._by_mux.get(out[self._mux_name])
+            if fields is None:  # cantools' error for a multiplexer id the layout does not have
+                decoded = self._message.decode(data, decode_choices=False, scaling=self._scaling)
+                return decoded
+            _read(bits, fields, out)
+        return out
+
+
+def _read(bits: int, fields: list[_Field], out: dict[str, Any]) -> None:
+    for name, shift, mask, sign, scale, offset, convert in fields:
+        raw = (bits >> shift) & mask
+        if raw & sign:
+            raw -= sign << 1
+        out[name] = raw * scale + offset if convert is None else convert(raw, False)
 
 
 @dataclass
@@ -83,6 +167,7 @@ class ScannerChannel:
 
     def __init__(self, message: Any, scan_period_ms: int = 100) -> None:
         self._message = message
+        self._decode = FrameDecoder(message, scaling=False).decode
         self.stale_after_us = round(SCAN_STALE_PERIODS * scan_period_ms * 1000)
         self.name: str = message.name
         self.frame_id: int = message.frame_id
@@ -110,7 +195,7 @@ class ScannerChannel:
             self.malformed += 1
             return
         try:
-            values = self._message.decode(data, scaling=False, decode_choices=False)
+            values = self._decode(data)
         except Exception:  # cantools raises several types for undecodable payloads
             self.malformed += 1
             return
@@ -187,10 +272,12 @@ class SensorFrames:
     def __init__(self, scan_period_ms: int = 100) -> None:
         db = layout.sensor_database()
         self._messages: dict[int, Any] = {}
+        self._decoders: dict[int, Callable[[bytes], dict[str, Any]]] = {}  # cantools' decode, faster
         self.channels: dict[int, SensorChannel] = {}
         for name in (layout.IMU_FRAME, layout.BMS_FRAME, layout.ESTOP_FRAME, layout.MARKER_FRAME):
             message = db.get_message_by_name(name)
             self._messages[message.frame_id] = message
+            self._decoders[message.frame_id] = FrameDecoder(message).decode
             self.channels[message.frame_id] = SensorChannel(name, message.frame_id, {})
         self.imu = self.channels[db.get_message_by_name(layout.IMU_FRAME).frame_id]
         self.bms = self.channels[db.get_message_by_name(layout.BMS_FRAME).frame_id]
@@ -212,7 +299,7 @@ class SensorFrames:
             channel.malformed += 1
             return True
         try:
-            values = message.decode(data, decode_choices=False)
+            values = self._decoders[cob_id](data)
         except Exception:  # cantools raises several types for undecodable payloads
             channel.malformed += 1
             return True

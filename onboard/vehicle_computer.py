@@ -200,7 +200,7 @@ class OnboardComputer:
         master.step(now_us)
         measured = master.wheel_speed_list_rad_s()
         counts = tuple([d.tpdo1_count for d in master.drives.values()])
-        if counts != self._last_tpdo_counts and all(c > 0 for c in counts):
+        if counts != self._last_tpdo_counts and 0 not in counts:  # counts never go below 0: every drive heard
             self._odometry = self.kinematics.forward_speeds(*measured)
             self._last_tpdo_counts = counts
         self.supervisor.update(now_us, self._health(now_us), self.executor.active)
@@ -276,7 +276,7 @@ class OnboardComputer:
         if self.comparison is not None:
             self.comparison.step(dt_s, odometry, gyro, self._accel)
         reading = self.sensors.latest_marker
-        if reading is not None:
+        if reading is not None and not self.markers.already_checked(reading):  # the pose only for a new read
             checked = self.markers.check(reading, self.ekf.x_m, self.ekf.y_m, self.ekf.yaw_rad)
             if checked is not None and checked.marker is not None and checked.implied_x_m is not None \
                     and checked.implied_y_m is not None:

@@ -103,6 +103,18 @@ def test_send_puts_standard_frames_on_the_bus(wire: Wire) -> None:
     assert wire.interface.poll(0) == 0  # its own frames do not come back
 
 
+def test_a_frame_sent_again_with_other_data_leaves_the_first_one_as_it_was(wire: Wire) -> None:
+    # The interface refills one message object per identifier: what the bus took must not change with it.
+    first, second = layout.rpdo1().pack(0x0F, 120), layout.rpdo1().pack(0x02, -7)
+    wire.interface.send(layout.COB_RPDO1_BASE + 1, first)
+    wire.interface.send(layout.COB_RPDO1_BASE + 1, second)
+    wire.interface.send(layout.COB_RPDO1_BASE + 1, b"\x01")  # a shorter payload: the dlc follows it
+    received = [wire.peer.recv(0.0) for _ in range(3)]
+    assert [(m.arbitration_id, bytes(m.data), m.dlc) for m in received if m is not None] == [
+        (0x201, first, 4), (0x201, second, 4), (0x201, b"\x01", 1)]
+    assert wire.interface.frames_sent == 3
+
+
 class FailingBus(can.BusABC):
     """A bus whose controller refuses every frame (full queue, bus off)."""
 

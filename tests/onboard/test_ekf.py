@@ -366,3 +366,31 @@ def test_the_ekf_s_solve_is_numpy_s_bit_for_bit_and_still_refuses_a_singular_sys
     # The one difference: numpy's invalid-value warning from the first try comes before the same error.
     with pytest.warns(RuntimeWarning), pytest.raises(np.linalg.LinAlgError):
         ekf_module._solve(np.zeros((3, 3)), np.ones(3))
+
+
+def test_the_innovations_on_plain_floats_give_the_matrix_update_bit_for_bit() -> None:
+    """update_odometry_and_gyro computes z - H x element by element (H only selects, and adds two states
+    for the gyro) and hands it to the update: x and P must be the bits of the textbook z - H x update."""
+    rng = np.random.default_rng(8)
+    ekf, reference = PlanarEkf(PARAMS, vx_m_s=0.3), PlanarEkf(PARAMS, vx_m_s=0.3)
+    compared = 0
+    for k in range(400):
+        accel = (float(rng.normal(0.0, 0.01)), float(rng.normal(0.0, 0.01)))
+        for e in (ekf, reference):
+            e.predict(DT_S, accel)
+        odometry = (0.3 + float(rng.normal(0.0, 0.002)), float(rng.normal(0.0, 0.002)), float(rng.normal(0.0, 0.02)))
+        gyro = float(rng.normal(0.0, 0.005))
+        measured = [(odometry, gyro), (odometry, None), (None, gyro)][k % 3]
+        assert ekf.update_odometry_and_gyro(*measured) != (False, False)
+        # The same measurements through the generic update of a whole z (the gate already passed above).
+        z = [*(measured[0] or ()), *(() if measured[1] is None else (measured[1],))]
+        H = {0: ekf_module._H_ODOMETRY_GYRO, 1: ekf_module._H_ODOMETRY, 2: ekf_module._H_GYRO}[k % 3]
+        reference._slip_since_s, reference._time_s = ekf._slip_since_s, ekf._time_s  # slip state as the first's
+        R = ekf._r_fused[(measured[0] is not None, measured[1] is not None)]
+        if ekf.slipping and measured[0] is not None:
+            break  # an inflated R would need the slip test too; the drive here has no slip
+        reference._update(np.array(z, dtype=np.float64).reshape(-1, 1), H, R)
+        assert ekf.state.tobytes() == reference.state.tobytes(), k
+        assert ekf.covariance.tobytes() == reference.covariance.tobytes(), k
+        compared += 1
+    assert compared == 400  # no slip on this drive: every step was compared

@@ -87,3 +87,15 @@ def test_saturation_and_forward_on_plain_floats_match_the_array_forms() -> None:
         assert KIN.forward_speeds(*wheels.tolist()) == KIN.forward(wheels)
     # np.max kept a NaN, so the twist comes back NaN rather than unscaled
     assert all(math.isnan(v) for v in KIN.saturate(float("nan"), 0.0, 0.0, 12.0))
+
+
+def test_inverse_on_plain_floats_gives_the_array_formula_bit_for_bit() -> None:
+    # The motion group's wheel setpoints come from `inverse_list`: each speed must be the bits of the
+    # array expression it replaced, (vx - vy - k w, ...) / r on a float64 array, signed zeros included.
+    rng = np.random.default_rng(6)
+    twists = [*rng.uniform(-3.0, 3.0, (300, 3)).tolist(), [0.0, -0.0, 0.0], [-0.0, 0.0, -0.0], [1.0, 1.0, 0.0]]
+    for vx, vy, w in twists:
+        kw = KIN.k_m * w
+        expected = np.array([vx - vy - kw, vx + vy + kw, vx + vy - kw, vx - vy + kw], dtype=np.float64) / KIN.radius_m
+        assert [v.hex() for v in KIN.inverse_list(vx, vy, w)] == [float(v).hex() for v in expected]
+        assert KIN.inverse(vx, vy, w).tobytes() == expected.tobytes()

@@ -37,6 +37,15 @@ def test_each_reading_is_checked_once() -> None:
     assert check.accepted == 1
 
 
+def test_already_checked_says_what_check_would_skip() -> None:
+    check = MarkerCheck(MAP)
+    first, later = read(7, t_us=1_000), read(7, t_us=21_000)
+    assert not check.already_checked(first)
+    check.check(first, 4.0, 2.0, 0.0)
+    assert check.already_checked(first) and not check.already_checked(later)
+    assert check.check(later, 4.0, 2.0, 0.0) is not None and check.already_checked(later)
+
+
 def test_a_code_not_on_the_map_is_refused_and_warned_about_for_a_while() -> None:
     check = MarkerCheck(MAP)
     result = check.check(read(999, t_us=5_000), 4.0, 2.0, 0.0)

@@ -11,7 +11,7 @@ from firmware_sim.device_bus import DeviceBus
 from firmware_sim.sensor_nodes import EstopNode
 from interfaces import rates
 from interfaces.can import layout
-from onboard.sensor_frames import SensorFrames
+from onboard.sensor_frames import FrameDecoder, SensorFrames
 
 
 def _message(name: str) -> Any:
@@ -310,3 +310,20 @@ def test_marker_readings_decode_and_frames_without_a_code_keep_only_the_channel_
     assert sensors.latest_marker is not None and sensors.latest_marker.marker_id == 77
     assert sensors.handle(MARKER_ID, marker_frame(4)[:5], 100_000)
     assert sensors.marker.malformed == 1
+
+
+@pytest.mark.parametrize("scaling", [True, False])
+def test_the_frame_decoder_gives_cantools_values_types_and_order(scaling: bool) -> None:
+    # Every frame of the DBC, random payloads plus all-zero and all-one ones: the same dict as cantools'
+    # decode (the onboard values feed the EKF and the fields, so the bits matter), on the fast path.
+    rng = np.random.default_rng(7)
+    for message in layout.sensor_database().messages:
+        decoder = FrameDecoder(message, scaling=scaling)
+        assert decoder.fast, message.name
+        payloads = [bytes(message.length), b"\xff" * message.length] + [
+            rng.integers(0, 256, message.length, dtype=np.uint8).tobytes() for _ in range(300)]
+        for data in payloads:
+            expected = message.decode(data, decode_choices=False, scaling=scaling)
+            got = decoder.decode(data)
+            assert list(got) == list(expected), message.name
+            assert [(type(v), repr(v)) for v in got.values()] == [(type(v), repr(v)) for v in expected.values()]
