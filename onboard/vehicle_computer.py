@@ -67,6 +67,7 @@ from onboard.timing import GroupTimer, rate_group_information
 from onboard.watchdogs import localization_score
 
 ONBOARD_GROUPS = tuple(g for g in rates.RATE_GROUPS if g.owner == "onboard")
+VISUALIZATION_PHASE_US = rates.VISUALIZATION_PERIOD_MS * 500  # visualization between two periodic states
 ESTIMATOR_INFO_TYPE = "estimatorHealth"  # state.information: the EKF's gate and slip counters
 DRIVING_SPEED_M_S = 0.02  # above this the state reports driving
 WARNING_SPEED_TOLERANCE_M_S = 0.02
@@ -173,7 +174,7 @@ class OnboardComputer:
         self._last_tpdo_counts: tuple[int, ...] = ()
         self._online = False
         self._last_state_us: int | None = None
-        self._last_visualization_us: int | None = None
+        self._last_visualization_us: int | None = None  # the visualization grid's slot last published
         self._published_events = -1
         self._published_mode: Mode | None = None
         self._published_errors = 0
@@ -524,11 +525,13 @@ class OnboardComputer:
             self._published_mode = self.supervisor.mode
             self._published_errors = len(errors)
             self._state_requested = False
-        if (self._last_visualization_us is None
-                or now_us - self._last_visualization_us >= rates.VISUALIZATION_PERIOD_MS * 1000):
+        # On its own grid, half a period after the state's: the two 1 Hz messages in one cycle made the
+        # onboard's most expensive cycles (issue 4).
+        slot = (now_us - VISUALIZATION_PHASE_US) // (rates.VISUALIZATION_PERIOD_MS * 1000)
+        if slot >= 0 and slot != self._last_visualization_us:
             self.link.send(Visualization(*self.link.header(Topic.VISUALIZATION), agv_position=self._position(),
                                          velocity=self._velocity()))
-            self._last_visualization_us = now_us
+            self._last_visualization_us = slot
 
     def _position(self) -> AgvPosition:
         std = self.ekf.position_std_m

@@ -4,6 +4,8 @@ foundation must handle (a malformed order, a drive that falls silent, a fleet ma
 from __future__ import annotations
 
 import dataclasses
+import datetime as dt
+import itertools
 import json
 import math
 import threading
@@ -19,6 +21,7 @@ from fleet_manager.task_store import TaskState
 from hil.report import deterministic_part
 from hil.scenario import SCENARIOS_DIR, load_scenario
 from hil.sil_bench import SilBench
+from interfaces.transport import SIM_EPOCH_UTC
 from interfaces.vda5050 import (
     PROTOCOL_VERSION,
     Action,
@@ -133,6 +136,17 @@ def test_every_message_produced_validates_against_the_official_schemas(smoke_run
     assert {Topic.ORDER, Topic.STATE, Topic.CONNECTION, Topic.FACTSHEET, Topic.VISUALIZATION} <= by_topic.keys()
     assert new_orders == 2  # the rest of the order messages are updates that extend each order's base
     assert by_topic[Topic.ORDER] > new_orders
+
+
+def test_visualizations_come_each_second_between_the_periodic_states(smoke_run: dict[str, Any]) -> None:
+    """1 Hz, half a period off the state's grid (onboard.vehicle_computer.VISUALIZATION_PHASE_US): the two
+    1 Hz messages in one cycle made the onboard's most expensive cycles (issue 4)."""
+    stamps = [dt.datetime.fromisoformat(json.loads(p)["timestamp"].replace("Z", "+00:00"))
+              for k, p in smoke_run["captured"] if k.endswith("/agv1/visualization")]
+    offsets_s = [(t - SIM_EPOCH_UTC).total_seconds() for t in stamps]
+    assert len(offsets_s) > 5
+    assert all(abs(b - a - 1.0) < 0.011 for a, b in itertools.pairwise(offsets_s))
+    assert all(abs(x % 1.0 - 0.5) < 0.011 for x in offsets_s)  # within the fleet link's 10 Hz grid
 
 
 def test_states_report_order_progress_and_header_ids_count_per_topic(smoke_run: dict[str, Any]) -> None:
