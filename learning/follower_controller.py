@@ -1,5 +1,7 @@
 """The plain route follower with stop-on-obstacle over a `NavBatch` (issue 5's baseline), and the hybrid's
-base controller: `learning.train_nav` adds a learned residual to its twist (`ResidualBatch`, decision 60).
+base controller: `learning.train_nav` adds a learned residual to its twist, then the predictive guard and the
+stop layer act (`hybrid_command`, the one pipeline of `ResidualBatch` in training and `HybridController` in
+evaluation, as onboard/nav_node.py runs it; decisions 60, 64, 68).
 
 Route law: onboard/route_follower.py's law (decision 36), re-implemented vectorised over the batch. Its
 pieces are not separable: `RouteFollower` is one stateful object per vehicle around a ruckig progress
@@ -48,7 +50,7 @@ FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 # The guard's pieces live onboard (onboard/nav_guard.py); GuardConfig and ScanTracker are re-exported here.
 __all__ = ["FollowerConfig", "FollowerController", "GuardConfig", "HybridController", "PredictiveGuard",
-           "ResidualBatch", "ScanTracker"]
+           "ResidualBatch", "ScanTracker", "hybrid_command", "ranges_from_observations"]
 DEFAULT_GUARD = GuardConfig()  # frozen: one default shared safely
 
 
@@ -195,22 +197,46 @@ class FollowerController:
         return np.zeros(0, dtype=bool) if self._stopped is None else self._stopped.copy()
 
 
+def ranges_from_observations(obs: npt.NDArray[np.float32], range_max_m: float) -> FloatArray:
+    """The scan inside observations (N, >= 24) back in metres, NaN without a return (1.0): what the hybrid
+    acts on, in training as in `learning.eval_nav` (the same arithmetic as its function of this name)."""
+    scaled = np.asarray(obs[:, :BEAM_COUNT], dtype=np.float64)
+    return np.asarray(np.where(scaled >= 1.0, np.nan, scaled * range_max_m))
+
+
+def hybrid_command(batch: NavBatch, follower: FollowerController, guard: PredictiveGuard | None,
+                   base_twist: FloatArray, action_unit: FloatArray, ranges_m: FloatArray) -> FloatArray:
+    """The hybrid's twists (N, 3) as onboard (onboard/nav_node.py): the follower's route twist plus the
+    residual (`residual_twist`), then the predictive guard (None: none), then the follower's stop layer.
+    One function for the training batch (`ResidualBatch`) and the evaluated controller (`HybridController`)."""
+    twist = residual_twist(base_twist, np.asarray(action_unit, dtype=np.float64).reshape(batch.n, 3), batch.act)
+    if guard is not None:
+        twist = guard(batch, twist, ranges_m, lambda tw: follower.lane_blocked(batch, tw, ranges_m))
+    return follower.stop_layer(batch, twist, ranges_m)
+
+
 class ResidualBatch(NavBatch):
-    """The hybrid as a training environment (residual policy learning, decision 60): observations are the
-    residual variant's 35 floats (the 32 of `NavBatch` plus the follower's route twist); a unit action is
-    the residual, added to that twist (`onboard.nav_policy.residual_twist`), and the follower's stop layer
-    acts on the sum, as the supervisor's field does onboard: the residual cannot override it."""
+    """The hybrid as a training environment (residual policy learning, decisions 60 and 64): observations are
+    the residual variant's 35 floats (the 32 of `NavBatch` plus the follower's route twist); a unit action is
+    the residual, added to that twist (`onboard.nav_policy.residual_twist`), then the predictive guard
+    (`guard`, default `GuardConfig()`; None: without it, the hybrid before decision 64) and the follower's
+    stop layer act on the sum, as onboard: the residual cannot override either (`hybrid_command`). The guard
+    and the stop layer read the scan inside the observation the policy saw (`ranges_from_observations`), as
+    `learning.eval_nav`'s hybrid does, so that an evaluation on this batch is that table's hybrid row."""
 
     def __init__(self, config: NavEnvConfig, n: int = 1, seed: int | None = None,
-                 vehicle: VehicleSpec | None = None, follower: FollowerConfig | None = None) -> None:
+                 vehicle: VehicleSpec | None = None, follower: FollowerConfig | None = None, *,
+                 guard: GuardConfig | None = DEFAULT_GUARD) -> None:
         super().__init__(config, n, seed, vehicle)
         self.follower = FollowerController(replace(follower or FollowerConfig(), stop_on_obstacle=True))
+        self.guard = PredictiveGuard(guard) if guard is not None else None
+        self.follower.allow_retreat = guard is not None and guard.allow_retreat
         self._ranges_m = np.full((n, BEAM_COUNT), np.nan)
         self._base = np.zeros((n, 3))
 
     @property
     def last_ranges_m(self) -> FloatArray:
-        """The scan of the last observation (N, 24), NaN without a return: what the stop layer reads."""
+        """The scan of the last observation (N, 24), NaN without a return: what the guard and stop layer read."""
         return self._ranges_m.copy()
 
     @property
@@ -219,19 +245,29 @@ class ResidualBatch(NavBatch):
         return self._base.copy()
 
     def observe(self) -> npt.NDArray[np.float32]:
-        self._ranges_m = self.scan_ranges_m()
-        obs = build_observations(self._ranges_m, self.pose, self.vel, self.goal_xy(), self.prev_cmd,
+        obs = build_observations(self.scan_ranges_m(), self.pose, self.vel, self.goal_xy(), self.prev_cmd,
                                  self.vehicle.scanner, self.act)
+        self._ranges_m = ranges_from_observations(obs, self.vehicle.scanner.range_max_m)
         self._base = self.follower.route_twist(self)
         return build_residual_observations(obs, self._base, self.act)
 
+    def reset_all(self) -> npt.NDArray[np.float32]:
+        return self._keep_scan(super().reset_all())
+
+    def _keep_scan(self, obs: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+        # NavBatch.step_twist observes twice where an episode ended (final, then the next episode's first):
+        # the scan kept is the one in the observation returned, which the policy acts on next
+        self._ranges_m = ranges_from_observations(obs, self.vehicle.scanner.range_max_m)
+        return obs
+
     def hybrid_twist(self, action_unit: FloatArray) -> FloatArray:
-        """Follower + residual, then the stop layer, from the last observation's scan and base twist."""
-        twist = residual_twist(self._base, np.asarray(action_unit, dtype=np.float64).reshape(self.n, 3), self.act)
-        return self.follower.stop_layer(self, twist, self._ranges_m)
+        """Follower + residual, the guard, then the stop layer, from the last observation's scan and base twist."""
+        return hybrid_command(self, self.follower, self.guard, self._base, action_unit, self._ranges_m)
 
     def step(self, action_unit: FloatArray) -> StepResult:
-        return self.step_twist(self.hybrid_twist(action_unit))
+        res = self.step_twist(self.hybrid_twist(action_unit))
+        self._keep_scan(res.obs)
+        return res
 
 
 class PredictiveGuard:
@@ -310,7 +346,4 @@ class HybridController:
                                  batch.vehicle.scanner, batch.act)
         base = self.follower.route_twist(batch)
         action = self.policy(build_residual_observations(obs, base, batch.act))
-        twist = residual_twist(base, action, batch.act)
-        if self.guard is not None:
-            twist = self.guard(batch, twist, ranges, lambda tw: self.follower.lane_blocked(batch, tw, ranges))
-        return self.follower.stop_layer(batch, twist, ranges)
+        return hybrid_command(batch, self.follower, self.guard, base, action, ranges)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as dt
+import hashlib
 import time
 from collections import deque
 from collections.abc import Callable
@@ -29,9 +30,10 @@ import yaml
 from tqdm import tqdm  # type: ignore[import-untyped]
 
 from interfaces.vehicle import VehicleSpec
-from learning.follower_controller import FollowerController, ResidualBatch
+from learning.follower_controller import ResidualBatch
 from learning.nav_env import ENV_VERSION, EpisodeMetrics, NavBatch, NavEnvConfig, NavVecEnv, evaluation_config
 from learning.sac import ReplayBuffer, Sac, SacConfig
+from onboard import nav_guard
 from onboard.nav_policy import RESIDUAL_SCALE as RESIDUAL_SHARE
 from onboard.nav_policy import Variant, action_limits, obs_dim, save_policy
 
@@ -50,16 +52,21 @@ class TrainConfig:
     log_every: int = 4_000  # transitions between learning-curve points
     checkpoint_every: int = 40_000
     eval_episodes: int = 100  # per layout, at the end
+    eval_max_steps: int | None = None  # the end-of-training episodes' length (None: the seed's 500; a test's knob)
     max_wall_s: float | None = 1140.0  # stop collecting here if the steps take longer (the card says where)
     sac: SacConfig = field(default_factory=lambda: SacConfig(warmup_steps=5_000, updates_per_step=0.25))
     env: NavEnvConfig = field(default_factory=NavEnvConfig)
 
 
-# The residual variant (decision 60): the actor's mean starts at zero (the hybrid starts as the follower) with
-# a small exploration spread, a short warm-up (the follower already drives) and a 15 min collection budget.
-# (A critic burn-in of 2,000 updates, SacConfig.critic_burn_in_updates, did worse in the same budget.)
-RESIDUAL_TRAIN = TrainConfig(variant="residual", max_wall_s=900.0, sac=SacConfig(
-    warmup_steps=2_000, updates_per_step=0.25, zero_mean_init=True, residual_log_std=-1.0))
+# The residual variant (decisions 60, 68): the actor's mean starts at zero (the hybrid starts as the follower
+# and guard) with a small exploration spread, a short warm-up (the follower already drives), 8,000 critic-only
+# updates (Silver et al. 2018) and a slower actor, so the mean moves only once the critic has seen the guarded
+# hybrid, and a 25 min collection budget (the guard in the loop costs ~2 ms a step). With the guard in the
+# loop the burn-in and slower actor did better than without them (decision 68); on nav-env/2 without the
+# guard a burn-in alone did worse.
+RESIDUAL_TRAIN = TrainConfig(variant="residual", max_wall_s=1500.0, sac=SacConfig(
+    warmup_steps=2_000, updates_per_step=0.25, zero_mean_init=True, residual_log_std=-1.0,
+    critic_burn_in_updates=8_000, lr_pi=1e-4))
 
 
 def load_train_config(path: Path | None, **overrides: Any) -> TrainConfig:
@@ -102,6 +109,7 @@ class TrainResult:
     episodes: int
     updates: int
     steps: int  # transitions collected: cfg.steps unless max_wall_s cut the run short
+    guard_replaced: int = 0  # residual variant: vehicle-steps where the predictive guard replaced the proposal
 
 
 def train(cfg: TrainConfig, checkpoint_dir: Path | None = None, progress: bool = True,
@@ -150,7 +158,9 @@ def train(cfg: TrainConfig, checkpoint_dir: Path | None = None, progress: bool =
         if checkpoint_dir is not None and steps % cfg.checkpoint_every < cfg.num_envs:
             agent.save(checkpoint_dir / "checkpoint.pt", {"steps": steps, "episodes": episodes})
     bar.close()
-    return TrainResult(agent, cfg, curve, time.perf_counter() - start, episodes, agent.updates, steps)
+    guard = getattr(batch, "guard", None)  # ResidualBatch's PredictiveGuard (None: no guard, or not the hybrid)
+    return TrainResult(agent, cfg, curve, time.perf_counter() - start, episodes, agent.updates, steps,
+                       guard.evasions if guard is not None else 0)
 
 
 def _curve_point(steps: int, wall_s: float, recent: deque[EpisodeMetrics], alpha: float) -> CurvePoint:
@@ -176,7 +186,8 @@ class EvalRow:
 
 
 def _batch_factory(variant: Variant) -> BatchFactory:
-    """The residual variant steps the hybrid (follower + residual under the stop layer)."""
+    """The residual variant steps the hybrid as onboard (follower + residual, the predictive guard, the stop
+    layer: `ResidualBatch`)."""
     return ResidualBatch if variant == "residual" else NavBatch
 
 
@@ -222,8 +233,13 @@ def summarise(layout: str, ms: list[EpisodeMetrics]) -> EvalRow:
                    float(np.mean([m.energy for m in ms])), float(np.mean([m.smoothness for m in ms])))
 
 
-def evaluation_table(policy: PolicyFn, variant: Variant, episodes: int = 100) -> list[EvalRow]:
-    return [evaluate(policy, evaluation_config(layout, variant), episodes)[0] for layout in EVAL_LAYOUTS]
+def evaluation_table(policy: PolicyFn, variant: Variant, episodes: int = 100,
+                     max_steps: int | None = None) -> list[EvalRow]:
+    """Layouts A-D at the seed's maximum density; `max_steps` shortens the episodes (None: the seed's 500)."""
+    configs = [evaluation_config(layout, variant) for layout in EVAL_LAYOUTS]
+    if max_steps is not None:
+        configs = [replace(c, max_steps=max_steps) for c in configs]
+    return [evaluate(policy, c, episodes)[0] for c in configs]
 
 
 def format_table(rows: list[EvalRow]) -> str:
@@ -232,6 +248,21 @@ def format_table(rows: list[EvalRow]) -> str:
     lines += [f"| {r.layout} | {r.episodes} | {r.success_pct:.1f} | {r.collision_pct:.1f} | {r.timeout_pct:.1f} | "
               f"{r.mean_return:.2f} | {r.path_length_m:.2f} | {r.energy:.2f} | {r.smoothness:.2f} |" for r in rows]
     return "\n".join(lines)
+
+
+def zero_residual(obs: npt.NDArray[np.float32]) -> npt.NDArray[np.float64]:
+    """The residual that corrects nothing: the hybrid is the follower and the guard (the evaluation's baseline)."""
+    return np.zeros((len(obs), 3))
+
+
+# onboard/nav_guard.py as imported (what the training loop runs), whatever the file holds by the run's end
+_GUARD_SHA256 = hashlib.sha256(Path(nav_guard.__file__).read_bytes()).hexdigest()[:12]
+
+
+def guard_digest() -> str:
+    """The first 12 hex digits of the sha256 of onboard/nav_guard.py as imported: which guard a residual was
+    trained with."""
+    return _GUARD_SHA256
 
 
 def agent_policy(agent: Sac) -> PolicyFn:
@@ -288,8 +319,8 @@ Local planner between route nodes (issue 5, after seed 002): the actor of `onboa
 
 ## Evaluation
 
-Deterministic policy (the mean action), 100 episodes per layout at the seed's maximum density (5 pedestrians,
-3 peer AGVs, scanner noise 0.02 m), episodes from seed {EVAL_SEED} (wall time {eval_wall_s:.0f} s):
+Deterministic policy (the mean action), {cfg.eval_episodes} episodes per layout at the seed's maximum density (5
+pedestrians, 3 peer AGVs, scanner noise 0.02 m), episodes from seed {EVAL_SEED} (wall time {eval_wall_s:.0f} s):
 
 {format_table(rows)}
 
@@ -299,12 +330,17 @@ collision / timeout %), path 15.2-15.7 m over routes to its five goal points. Ou
 smoothness are not comparable one to one.
 """
     if baseline is not None:
+        share = 100.0 * result.guard_replaced / max(result.steps, 1)
         body += f"""
-## Hybrid against the follower alone
+## Hybrid with this residual against the residual at zero
 
-The rows above are the hybrid (`learning/follower_controller.py`: the route follower's twist plus this
-residual, at most {RESIDUAL_SHARE} of the limits, under the follower's stop layer; decision 60). The
-follower alone with its stop layer (`FollowerController()`), the same episodes:
+The rows above are the hybrid as onboard (`learning/follower_controller.py` `hybrid_command`, trained and
+evaluated in `ResidualBatch`: the route follower's twist plus this residual, at most {RESIDUAL_SHARE} of the
+limits, then the predictive guard of `onboard/nav_guard.py` with `GuardConfig()` defaults, then the stop
+layer; decisions 60, 64, 68), the same as `agv eval nav`'s hybrid row step for step. The guard was in the
+training loop (nav_guard.py sha256 {guard_digest()}); it replaced the proposal in {share:.0f} % of the
+training's vehicle-steps. The same hybrid with the residual held at zero (follower + guard + stop layer,
+`agv eval nav`'s hybrid row), the same episodes:
 
 {format_table(baseline)}
 """
@@ -316,16 +352,17 @@ def run(cfg: TrainConfig, weights: Path, figure: Path, command: str, checkpoint_
         progress: bool = True) -> tuple[TrainResult, list[EvalRow], Path]:
     torch.set_num_threads(1)  # the shared 2-core machine: one core per training run
     result = train(cfg, checkpoint_dir, progress)
-    save_policy(weights, result.agent.actor, action_limits(cfg.variant, NavBatch(cfg.env, 1).vehicle.limits),
-                {"env_version": ENV_VERSION, "steps": result.steps, "seed": cfg.seed, "wall_s": round(result.wall_s, 1),
-                 "command": command})
+    meta: dict[str, str | int | float] = {"env_version": ENV_VERSION, "steps": result.steps, "seed": cfg.seed,
+                                          "wall_s": round(result.wall_s, 1), "command": command}
+    if cfg.variant == "residual":
+        meta["nav_guard_sha256"] = guard_digest()
+    save_policy(weights, result.agent.actor, action_limits(cfg.variant, NavBatch(cfg.env, 1).vehicle.limits), meta)
     t0 = time.perf_counter()
-    rows = evaluation_table(agent_policy(result.agent), cfg.variant, cfg.eval_episodes)
+    rows = evaluation_table(agent_policy(result.agent), cfg.variant, cfg.eval_episodes, cfg.eval_max_steps)
     eval_wall_s = time.perf_counter() - t0
     baseline: list[EvalRow] | None = None
-    if cfg.variant == "residual":  # the follower alone on the same episodes: what the residual adds
-        baseline = [evaluate_controller(FollowerController(), evaluation_config(layout, "residual"),
-                                        cfg.eval_episodes)[0] for layout in EVAL_LAYOUTS]
+    if cfg.variant == "residual":  # the residual at zero on the same episodes: what the residual adds
+        baseline = evaluation_table(zero_residual, "residual", cfg.eval_episodes, cfg.eval_max_steps)
     plot_curve(result, figure)
     card = write_card(weights.with_suffix(".md"), result, rows, command, figure, eval_wall_s, baseline)
     return result, rows, card

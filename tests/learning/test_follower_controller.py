@@ -89,8 +89,8 @@ def test_hybrid_with_a_zero_residual_is_the_follower() -> None:
     np.testing.assert_allclose([(m.energy, m.smoothness, m.path_length_m) for m in h_eps],
                                [(m.energy, m.smoothness, m.path_length_m) for m in f_eps], rtol=1e-9)
     assert hybrid.success_pct == follower.success_pct
-    # and the training batch's hybrid twist under a zero action is the follower's on the same scan
-    batch = ResidualBatch(cfg, 8, seed=5)
+    # and the unguarded training batch's hybrid twist under a zero action is the follower's on the same scan
+    batch = ResidualBatch(cfg, 8, seed=5, guard=None)
     obs = batch.reset_all()
     ctrl = FollowerController(FollowerConfig())
     stops = 0
