@@ -21,6 +21,7 @@ import gc
 import json
 import logging
 import os
+import resource
 import threading
 import time
 from collections import deque
@@ -190,8 +191,8 @@ class GcPauses:
 
 class ThreadSchedStat:
     """This thread's on-CPU time and its runqueue wait (runnable, another task had the CPU), ns, from
-    /proc/thread-self/schedstat; zeros where the kernel does not report them. Open it in the thread it
-    measures (thread-self is resolved at the open)."""
+    /proc/thread-self/schedstat (zeros where the kernel does not report them), and its page faults. Open
+    it in the thread it measures (thread-self is resolved at the open)."""
 
     def __init__(self) -> None:
         try:
@@ -199,14 +200,17 @@ class ThreadSchedStat:
         except OSError:
             self._fd = None
 
-    def read_ns(self) -> tuple[int, int]:
+    def read_ns(self) -> tuple[int, int, int]:
+        """(on-CPU ns, runqueue-wait ns, page faults) so far; the faults from getrusage (minor and major)."""
+        usage = resource.getrusage(resource.RUSAGE_THREAD)
+        faults = usage.ru_minflt + usage.ru_majflt
         if self._fd is None:
-            return 0, 0
+            return 0, 0, faults
         try:
             fields = os.pread(self._fd, 96, 0).split()
-            return int(fields[0]), int(fields[1])
+            return int(fields[0]), int(fields[1]), faults
         except (OSError, IndexError, ValueError):
-            return 0, 0
+            return 0, 0, faults
 
     def close(self) -> None:
         if self._fd is not None:
@@ -226,6 +230,7 @@ class Stall:
     runqueue_wait_ms: float  # the thread was runnable while another task had the CPU (this host's)
     gc_ms: float  # a garbage collection held the GIL (in this thread or another)
     backlog_ms: float = 0.0  # late start: earlier releases' groups still ran at this release
+    page_faults: int = 0  # the thread's page faults meanwhile (a fault on a page the host took back is slow)
 
     @property
     def cause(self) -> str:
@@ -293,7 +298,7 @@ class RealtimeScheduler:
         self.stall_counts = {"backlog": 0, "gc": 0, "runqueue": 0, "compute": 0, "unexplained": 0}
         self.steal_s = 0.0
         self._schedstat: ThreadSchedStat | None = None
-        self._woke_stat = (0, 0)  # the thread's schedstat as it went to wait for the release
+        self._woke_stat = (0, 0, 0)  # the thread's schedstat as it went to wait for the release
         self._wait_from_ns = 0  # ... and when (the run's clock): before it, the thread ran earlier releases' groups
         self._first_of_instant = False
 
@@ -366,7 +371,7 @@ class RealtimeScheduler:
         late_ns = start_ns - release_ns
         g.lateness_ns.record(late_ns)
         schedstat = self._schedstat
-        stat0 = schedstat.read_ns() if schedstat is not None else (0, 0)
+        stat0 = schedstat.read_ns() if schedstat is not None else (0, 0, 0)
         # A later group of the instant starts late by the earlier groups' runs: those are judged as overruns.
         if late_ns >= LATE_START_NS and self._first_of_instant:
             # The part of the lateness before the wait began is earlier groups running past this release
@@ -393,12 +398,12 @@ class RealtimeScheduler:
         g.next_release_ns += (behind - 1) * g.period_ns
 
     def _stall(self, g: _Group, release_ns: int, kind: str, excess_ns: int, from_ns: int, to_ns: int,
-               stat0: tuple[int, int], stat1: tuple[int, int], backlog_ns: int = 0) -> None:
+               stat0: tuple[int, int, int], stat1: tuple[int, int, int], backlog_ns: int = 0) -> None:
         base = self.clock.start_ns
         gc_ns = self.gc_pauses.overlap_ns(base + from_ns, base + to_ns)
         stall = Stall(round(release_ns / 1e9, 3), g.group.name, kind, round(excess_ns / 1e6, 2),
                       round(max(stat1[0] - stat0[0], 0) / 1e6, 2), round(max(stat1[1] - stat0[1], 0) / 1e6, 2),
-                      round(gc_ns / 1e6, 2), round(backlog_ns / 1e6, 2))
+                      round(gc_ns / 1e6, 2), round(backlog_ns / 1e6, 2), max(stat1[2] - stat0[2], 0))
         self.stall_counts[stall.cause] += 1
         self.stalls.append(stall)
         if len(self.stalls) > STALLS_KEPT:

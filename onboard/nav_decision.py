@@ -257,21 +257,29 @@ class _Ready:
     priority: str  # the decision process's scheduling
 
 
-def _below_parent() -> str:
-    """One real-time priority below the parent's, whose SCHED_FIFO came through the fork: every wheel loop and
-    plant tick preempts a decision, and the decision preempts the host's normal work (a decision at normal
-    priority on a loaded 2-core machine took p99 7 ms). A parent at normal priority leaves it there."""
+def decision_priority() -> int | None:
+    """The decision process's SCHED_FIFO priority: one below this (the parent) process's, so that every wheel
+    loop and plant tick preempts a decision while the decision preempts the host's normal work (a decision at
+    normal priority on a loaded 2-core machine took p99 7 ms). None: the parent runs at normal priority, or
+    at FIFO 1, and so does the decision."""
     try:
         if os.sched_getscheduler(0) != os.SCHED_FIFO:
-            return "normal (SCHED_OTHER)"
-        below = os.sched_getparam(0).sched_priority - 1
-        if below < 1:
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-            return "normal (SCHED_OTHER)"
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(below))
-        return f"SCHED_FIFO {below}"
+            return None
+        below = int(os.sched_getparam(0).sched_priority) - 1
+    except (OSError, AttributeError):
+        return None
+    return below if below >= 1 else None
+
+
+def _take_priority(priority: int | None) -> str:
+    """The decision process, loaded, takes its real-time priority (it started at normal priority)."""
+    if priority is None:
+        return "normal (SCHED_OTHER)"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except (OSError, AttributeError) as exc:
-        return f"unchanged ({exc})"
+        return f"normal (SCHED_FIFO {priority} refused: {exc})"
+    return f"SCHED_FIFO {priority}"
 
 
 @dataclass(frozen=True)
@@ -286,11 +294,12 @@ class _SiteMap:
 
 
 def _serve(conn: multiprocessing.connection.Connection, weights: Path, budget_ms: float, spec: VehicleSpec,
-           variant: str | None, guard: GuardConfig | None, warm_up_ms: float = 0.0) -> None:
+           variant: str | None, guard: GuardConfig | None, warm_up_ms: float = 0.0,
+           priority: int | None = None) -> None:
     """The decision process: requests in, results out, until None or the pipe closes. With `warm_up_ms`, a
     forward pass on the last observation that long before the next request is due (one period after the
-    last), then polling for it: the decision then finds the weights in the caches and the CPU awake."""
-    priority = _below_parent()
+    last), then polling for it: the decision then finds the weights in the caches and the CPU awake. It
+    starts at normal priority and takes `priority` (SCHED_FIFO) once loaded."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C stops the parent, which then closes this one
     try:
         maker = DecisionMaker(weights, budget_ms, spec, variant=variant, guard=guard)
@@ -298,7 +307,7 @@ def _serve(conn: multiprocessing.connection.Connection, weights: Path, budget_ms
         load_error = type(exc).__name__ == "PolicyLoadError"
         conn.send(_Failed(f"{type(exc).__name__}: {exc}" if not load_error else str(exc), load_error))
         return
-    conn.send(_Ready(maker.variant, priority))
+    conn.send(_Ready(maker.variant, _take_priority(priority)))
     lead_ns = round(warm_up_ms * 1e6)
     last_request_ns: int | None = None
     while True:
@@ -336,9 +345,17 @@ class DecisionProcess:
                  start_timeout_s: float = PROCESS_START_TIMEOUT_S) -> None:
         ctx = multiprocessing.get_context("spawn")
         self._conn, child = ctx.Pipe()
-        self._process = ctx.Process(target=_serve, args=(child, weights, budget_ms, spec, variant, guard, warm_up_ms),
-                                    name="agv-nav-decision", daemon=True)
+        priority = decision_priority()
+        self._process = ctx.Process(target=_serve, name="agv-nav-decision", daemon=True,
+                                    args=(child, weights, budget_ms, spec, variant, guard, warm_up_ms, priority))
         self._process.start()
+        # Its start (a fresh interpreter importing numpy and torch: seconds of CPU) at normal priority: a
+        # SCHED_FIFO parent's policy came through the fork and starved the plant's firmware by 156 ms
+        # while the process loaded, which faulted the drives before the run began.
+        pid = self._process.pid
+        if pid is not None:  # (never 0: that would be this process)
+            with contextlib.suppress(OSError, AttributeError):
+                os.sched_setscheduler(pid, os.SCHED_OTHER, os.sched_param(0))
         child.close()
         self.failure: str | None = None  # why the process can no longer decide
         self.in_flight: int | None = None  # the job sent and not yet answered

@@ -670,7 +670,8 @@ def format_table(profile: Profile) -> str:
         for x in st["largest"][:TABLE_STALLS]:
             lines.append(f"  {x['t_s']:>9.3f} s {x['group']:<15} {x['kind']:<10} {x['excess_ms']:>7.2f} ms: "
                          f"{x['cause']} (running {x['running_ms']:.2f}, runqueue {x['runqueue_wait_ms']:.2f}, "
-                         f"gc {x['gc_ms']:.2f}, backlog {x.get('backlog_ms', 0.0):.2f} ms)")
+                         f"gc {x['gc_ms']:.2f}, backlog {x.get('backlog_ms', 0.0):.2f} ms; "
+                         f"{x.get('page_faults', 0)} page faults)")
     return "\n".join(lines)
 
 
