@@ -12,10 +12,11 @@ Methods (rows, in this order):
 - SAC holonomic, SAC differential: the shipped weights (models/nav_sac_<variant>.pt), the mean action;
 - DWA: learning/dwa.py on the holonomic vehicle;
 - route follower: learning/follower_controller.py (route law + stop-on-obstacle), holonomic;
-- hybrid onboard: learning/follower_controller.HybridController: the route follower, the residual (zero: the
-  shipped residual weights were trained on nav-env/2 and are left out, decision 64), the predictive guard
-  (scan tracking, constant-velocity prediction, time-to-collision slow/stop/sidestep, the warning field,
-  the progress watchdog) and the stop layer, holonomic.
+- hybrid onboard: learning/follower_controller.HybridController as the onboard node runs it: the route
+  follower, the shipped residual (models/nav_sac_residual.pt, trained with the guard in its loop, decision
+  68), the predictive guard (scan tracking, constant-velocity prediction, time-to-collision
+  slow/stop/sidestep, the warning field, the progress watchdog) and the stop layer, holonomic;
+- follower + guard: the same with the residual held at zero (what the learned correction adds or costs).
 
 Controllers act on the batch's last observation (the scan inside it), so no method draws the batch's
 random stream a second time and the crowd's random choices stay the same draws for every method.
@@ -27,6 +28,7 @@ import hashlib
 import importlib
 import importlib.util
 import math
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
@@ -56,7 +58,12 @@ ObsArray = npt.NDArray[np.float32]
 Act = Callable[[NavBatch, ObsArray], FloatArray]  # (batch, its last observations) -> body twists (N, 3)
 
 MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
-METHOD_ORDER = ("SAC holonomic", "SAC differential", "DWA", "route follower", "hybrid onboard")
+METHOD_ORDER = ("SAC holonomic", "SAC differential", "DWA", "route follower", "hybrid onboard", "follower + guard")
+# Short names for `agv eval nav --methods` (a subset of the rows, in METHOD_ORDER).
+METHOD_KEYS = {"sac-holonomic": "SAC holonomic", "sac-differential": "SAC differential", "dwa": "DWA",
+               "follower": "route follower", "hybrid": "hybrid onboard", "guarded-follower": "follower + guard"}
+TABLE_SECTION = ("nav-eval", "Local navigation (seed 002, Table 3)")  # BENCHMARKS.md section: name, heading
+LATENCY_SECTION = ("nav-latency", "Navigation inference latency")
 
 # Seed 002, Table 3 (100 episodes per layout, 5 pedestrians, 3 AGVs): success, collision, timeout %,
 # mean reward, path m, energy, smoothness. Its SAC is differential drive trained 1e6 steps on Layout A;
@@ -150,9 +157,28 @@ def default_methods(models_dir: Path = MODELS_DIR) -> list[Method]:
         Method("DWA", "holonomic", lambda: DwaController().act, paper="DWA"),
         Method("route follower", "holonomic", _follower_or_raise if follower else None,
                pending="" if follower else "learning/follower_controller.py not present"),
-        Method("hybrid onboard", "holonomic", hybrid_act if follower else None,
+        Method("hybrid onboard", "holonomic",
+               (lambda: hybrid_act(shipped_residual(models_dir))) if follower else None,
+               pending="" if follower else "learning/follower_controller.py not present"),
+        Method("follower + guard", "holonomic", hybrid_act if follower else None,
                pending="" if follower else "learning/follower_controller.py not present"),
     ]
+
+
+def shipped_residual(models_dir: Path = MODELS_DIR) -> Callable[[ObsArray], FloatArray]:
+    """The residual the onboard node loads (unit actions of its mean)."""
+    return load_policy(models_dir / "nav_sac_residual.pt", load_vehicle().limits, "residual").action
+
+
+def select_methods(methods: Sequence[Method], keys: Sequence[str]) -> list[Method]:
+    """The methods named by `keys` (METHOD_KEYS' short names or the row names), in the table's order."""
+    wanted = set()
+    for key in keys:
+        name = METHOD_KEYS.get(key.strip().lower(), key.strip())
+        if name not in METHOD_ORDER:
+            raise ValueError(f"unknown method {key!r}: one of {', '.join(METHOD_KEYS)}")
+        wanted.add(name)
+    return [m for m in methods if m.name in wanted]
 
 
 def _follower_or_raise() -> Act:
@@ -311,9 +337,18 @@ def format_latency(lat: Latency) -> str:
             "p99 under 1 ms.")
 
 
-def format_section(rows: Sequence[MethodRow], methods: Sequence[Method], latency: Latency, command: str,
-                   wall_s: float) -> str:
-    """The BENCHMARKS.md section: command, protocol, Table 3, Table 4's averages, latency, what is pending."""
+def format_latency_section(lat: Latency, command: str, load: tuple[float, float, float] | None = None) -> str:
+    """BENCHMARKS.md's latency section (`agv eval nav --latency-only`): the command, the numbers, and the
+    machine's load averages when it ran (1, 5, 15 min; a quiet machine is what the numbers are for)."""
+    where = "" if load is None else (f" Load averages when it ran (1 / 5 / 15 min): {load[0]:.2f} / {load[1]:.2f} / "
+                                     f"{load[2]:.2f} on {os.cpu_count()} cores.")
+    return f"Command: `.venv/bin/{command}`.\n\n{format_latency(lat)}{where}"
+
+
+def format_section(rows: Sequence[MethodRow], methods: Sequence[Method], latency: Latency | None, command: str,
+                   wall_s: float, seed: int = EVAL_SEED) -> str:
+    """The BENCHMARKS.md section: command, protocol, Table 3, Table 4's averages, latency (None: a pointer to
+    its own section, `LATENCY_SECTION`), what is pending."""
     pending = [f"{m.name}: pending ({m.pending})" for m in methods if m.make is None]
     digests = sorted({f"{r.layout} {r.starts_digest}" for r in rows if r.starts_digest})
     episodes = next((r.row.episodes for r in rows if r.row is not None), 0)
@@ -322,7 +357,7 @@ def format_section(rows: Sequence[MethodRow], methods: Sequence[Method], latency
         "",
         f"Fast environment (`learning/nav_env.py`), {episodes} episodes per layout and method at the seed's maximum "
         "density (5 pedestrians, 3 peer AGVs, scanner noise 0.02 m), episodes from seed "
-        f"{EVAL_SEED}, paired: every method runs the same episodes (fingerprints of their starts: "
+        f"{seed}, paired: every method runs the same episodes (fingerprints of their starts: "
         f"{', '.join(digests)}). Episodes are 1-3 route hops toward the next route node (as the hybrid hands "
         "goals over), not the seed's routes to its five goal points: path, energy and smoothness are ours "
         "(energy: sum of |v|^2 + w^2 of the command; smoothness: sum of |dvx| + |dvy| + |dw|; path: mean over "
@@ -330,9 +365,11 @@ def format_section(rows: Sequence[MethodRow], methods: Sequence[Method], latency
         "mean action. DWA: `learning/dwa.py` on the scan (decision in docs/decisions.md), holonomic; the "
         "seed's DWA ran ROS parameters on the ground-truth map. Route follower: "
         "`learning/follower_controller.py` (route law + stop-on-obstacle), holonomic. Hybrid onboard: "
-        "`HybridController` (route follower, residual left at zero, predictive guard: scan tracking with "
-        "constant-velocity prediction, time-to-collision slow / stop / sidestep, the warning field, a progress "
-        "watchdog; the stop layer on top), holonomic (decision 64). Environment: "
+        "`HybridController` as the onboard node runs it (route follower, the shipped residual "
+        "`models/nav_sac_residual.pt` trained with the guard in its loop, decision 68; predictive guard: scan "
+        "tracking with constant-velocity prediction, time-to-collision slow / stop / sidestep, the warning field, "
+        "a progress watchdog; the stop layer on top), holonomic (decision 64). Follower + guard: the same with "
+        "the residual held at zero. Environment: "
         f"`{ENV_VERSION}` (pedestrians react to the vehicles as the plant's crowd does, decision 64).",
         "",
         format_table(rows, methods),
@@ -341,8 +378,10 @@ def format_section(rows: Sequence[MethodRow], methods: Sequence[Method], latency
         "",
         format_averages(rows),
         "",
-        format_latency(latency) + " Measured on the shared machine under load (other engineers' training and "
-        "tests running): the tail is the machine's, not the network's.",
+        (format_latency(latency) + " Measured on the shared machine under load (other engineers' training and "
+         "tests running): the tail is the machine's, not the network's.") if latency is not None else
+        (f"Inference latency: section \"{LATENCY_SECTION[1]}\" (`agv eval nav --latency-only --write`, measured "
+         "on its own, on a quiet machine)."),
     ]
     if pending:
         lines += ["", "Not measured: " + "; ".join(pending) + "."]
@@ -354,6 +393,10 @@ def format_section(rows: Sequence[MethodRow], methods: Sequence[Method], latency
 CONTACT_KINDS = ("static", "pedestrian into standing AGV", "pedestrian closing faster", "AGV closing faster",
                  "peer AGV, vehicle standing", "peer AGV closing faster", "AGV closing faster on a peer")
 STANDING_M_S = 0.05  # below this planar speed the vehicle counts as standing
+# A person's own walking pulls at most its capped speed over the 0.5 s relaxation (1.6 / 0.5 m/s^2): a peer AGV's
+# repulsion toward the vehicle above that is more than the person could walk in with, a person pushed in
+PEER_PUSH_M_S2 = 3.2
+PUSHED_BY_PEER = "of which the person pushed in by a peer AGV"  # a count beside CONTACT_KINDS in the census
 
 
 class _CensusBatch(NavBatch):
@@ -370,7 +413,8 @@ class _CensusBatch(NavBatch):
 
     def classify_contact(self, i: int) -> dict[str, float | str]:
         """Who touched whom in environment i: static geometry, a pedestrian (who closed faster along the
-        line between them), a peer AGV. Speeds are world-frame, m/s."""
+        line between them), a peer AGV. Speeds are world-frame, m/s; for a person, `peer_push_m_s2` is the peer
+        AGVs' repulsion on them toward the vehicle (the crowd's social force, nav_env `_agv_repulsion`)."""
         xy, yaw = self.pose[i, 0:2], self.pose[i, 2]
         c, s = math.cos(yaw), math.sin(yaw)
         v_world = np.array([c * self.vel[i, 0] - s * self.vel[i, 1], s * self.vel[i, 0] + c * self.vel[i, 1]])
@@ -385,7 +429,9 @@ class _CensusBatch(NavBatch):
             agv_in = float(v_world @ n_out)  # the vehicle's speed toward the person
             kind = ("pedestrian into standing AGV" if standing else
                     "pedestrian closing faster" if ped_in >= agv_in else "AGV closing faster")
-            return {"kind": kind, "agv_speed_m_s": speed, "other_in_m_s": ped_in, "agv_in_m_s": agv_in}
+            push = self._agv_repulsion(self.peer_pos, self.peer_velocity(), self.peer_yaw, self.peer_active)[i, k]
+            return {"kind": kind, "agv_speed_m_s": speed, "other_in_m_s": ped_in, "agv_in_m_s": agv_in,
+                    "peer_push_m_s2": float(-(push @ n_out))}
         peers = boxes_overlap(xy[None], self.half_m, np.array([yaw]), self.peer_pos[i], self.half_m,
                               self.peer_yaw[i]) & self.peer_active[i]
         if peers.any():
@@ -403,16 +449,19 @@ class _CensusBatch(NavBatch):
 def collision_census(act: Act, layout: str = "A", collisions: int = 100, envs: int = 100, seed: int = EVAL_SEED,
                      max_steps: int = 20_000) -> dict[str, int]:
     """Counts of `CONTACT_KINDS` over the first `collisions` contacts of a controller on a layout at the
-    seed's maximum density (episodes run on, reset after each end, until that many contacts)."""
+    seed's maximum density (episodes run on, reset after each end, until that many contacts), and under
+    `PUSHED_BY_PEER` how many of the people's contacts had a peer AGV pushing the person toward the vehicle
+    harder than the person walks (`PEER_PUSH_M_S2`)."""
     batch = _CensusBatch(evaluation_config(layout, "holonomic"), envs, seed)
     obs = batch.reset_all()
     for _ in range(max_steps):
         if len(batch.contacts) >= collisions:
             break
         obs = batch.step_twist(act(batch, obs)).obs
-    counts = dict.fromkeys(CONTACT_KINDS, 0)
+    counts = dict.fromkeys((*CONTACT_KINDS, PUSHED_BY_PEER), 0)
     for contact in batch.contacts[:collisions]:
         counts[str(contact["kind"])] += 1
+        counts[PUSHED_BY_PEER] += float(contact.get("peer_push_m_s2", 0.0)) > PEER_PUSH_M_S2
     return counts
 
 
@@ -420,7 +469,7 @@ def census_methods(models_dir: Path = MODELS_DIR) -> dict[str, Callable[[], Act]
     """Controllers `collision_census` can be run on: the follower, the hybrid as evaluated (guard, zero
     residual), with the shipped residual, and the hybrid as it was before the guard (residual, no guard)."""
     def residual() -> Callable[[ObsArray], FloatArray]:
-        return load_policy(models_dir / "nav_sac_residual.pt", load_vehicle().limits, "residual").action
+        return shipped_residual(models_dir)
 
     def unguarded() -> Act:
         module = importlib.import_module("learning.follower_controller")

@@ -10,7 +10,8 @@
     agv fleet list | status [--connect ENDPOINT]
     agv fleet station [NODE --broken [--reason TEXT] | NODE --repaired] [--connect ENDPOINT]
     agv eval dispatch [--instances N] [--tasks N] [--jobs N]
-    agv eval nav [--episodes N] [--layouts A,B,C,D] [--write]
+    agv eval nav [--episodes N] [--layouts A,B,C,D] [--methods hybrid,follower] [--seed S] [--write]
+    agv eval nav --latency-only [--write]
     agv train dispatch [--episodes N] [--seed S] [--out models/id3qn_dispatch.pt]
     agv train nav [--config FILE] [--variant holonomic|differential|residual] [--steps N] [--seed S]
     agv plant serve --scenario FILE --can agv_tcp:127.0.0.1:PORT [--fleet ENDPOINT] [--duration-s S] [--summary F]
@@ -118,7 +119,15 @@ def build_parser() -> argparse.ArgumentParser:
     enav = evaluate.add_parser("nav", help="seed 002's Table 3: SAC, DWA, route follower, hybrid on layouts A-D")
     enav.add_argument("--episodes", type=int, default=100, help="episodes per layout and method (default 100)")
     enav.add_argument("--layouts", default="A,B,C,D", help="comma-separated layouts (default A,B,C,D)")
-    enav.add_argument("--write", action="store_true", help="write the table into BENCHMARKS.md (section nav-eval)")
+    enav.add_argument("--write", action="store_true",
+                      help="write the table (or with --latency-only the latency) into BENCHMARKS.md")
+    enav.add_argument("--methods", help="comma-separated rows to run: sac-holonomic, sac-differential, dwa, follower, "
+                      "hybrid (default all; --write needs all)")
+    enav.add_argument("--seed", type=int, help="episode seed (default the table's, learning.train_nav.EVAL_SEED; "
+                      "--write needs the default)")
+    enav.add_argument("--latency-only", action="store_true",
+                      help="measure only the policy's inference latency (10,000 calls, one thread); with --write "
+                      "into its own section (nav-latency), which the table's section points to")
     training = commands.add_parser("train", help="train learned components").add_subparsers(
         dest="train_command", required=True)
     tdispatch = training.add_parser("dispatch", help="train the ID3QN dispatcher on the shop-floor DES")
@@ -288,26 +297,46 @@ def _train_nav(args: argparse.Namespace) -> int:
 
 
 def _eval_nav(args: argparse.Namespace) -> int:
+    import os
     import time
 
     import torch
 
     from learning import eval_nav
+    from learning.train_nav import EVAL_SEED
     from tools.benchmarks_md import write_section
 
     torch.set_num_threads(1)  # the shared machine; the latency is measured on one thread anyway
+    if args.latency_only:  # on its own, so that it can be run on a quiet machine
+        command = "agv eval nav --latency-only" + (" --write" if args.write else "")
+        body = eval_nav.format_latency_section(eval_nav.policy_latency(), command, os.getloadavg())
+        print(body)
+        if args.write:
+            print(f"updated {write_section(*eval_nav.LATENCY_SECTION, body)}")
+        return 0
+    methods = eval_nav.default_methods()
+    if args.methods:
+        try:
+            methods = eval_nav.select_methods(methods, args.methods.split(","))
+        except ValueError as e:
+            print(f"agv eval nav: {e}", file=sys.stderr)
+            return 2
+    seed = EVAL_SEED if args.seed is None else args.seed
+    if args.write and (len(methods) < len(eval_nav.METHOD_ORDER) or seed != EVAL_SEED):
+        print("agv eval nav: --write writes Table 3 whole: all methods, the default seed", file=sys.stderr)
+        return 2
     layouts = [x.strip().upper() for x in args.layouts.split(",") if x.strip()]
     command = f"agv eval nav --episodes {args.episodes} --layouts {','.join(layouts)}"
+    command += f" --methods {args.methods}" if args.methods else ""
+    command += f" --seed {seed}" if args.seed is not None else ""
     command += " --write" if args.write else ""
-    methods = eval_nav.default_methods()
     t0 = time.perf_counter()
-    rows = eval_nav.run_table(methods, layouts, args.episodes)
+    rows = eval_nav.run_table(methods, layouts, args.episodes, seed)
     wall_s = time.perf_counter() - t0
-    latency = eval_nav.policy_latency()
-    body = eval_nav.format_section(rows, methods, latency, command, wall_s)
+    body = eval_nav.format_section(rows, methods, None, command, wall_s, seed)
     print(body)
     if args.write:
-        print(f"updated {write_section('nav-eval', 'Local navigation (seed 002, Table 3)', body)}")
+        print(f"updated {write_section(*eval_nav.TABLE_SECTION, body)}")
     return 0
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from learning import eval_nav
 from learning.nav_env import NavBatch, evaluation_config
@@ -83,3 +84,40 @@ def test_contacts_are_told_apart_by_who_moved() -> None:
     batch.peer_active[0] = False
     batch.pose[0, 0] = 0.39  # through the west wall
     assert batch.classify_contact(0)["kind"] == "static"
+
+
+def test_a_person_pushed_in_by_a_peer_is_told_from_one_walking_in() -> None:
+    batch = eval_nav._CensusBatch(evaluation_config("D", "holonomic"), 1, EVAL_SEED)
+    batch.reset_all()
+    batch.ped_active[0], batch.peer_active[0] = False, False
+    batch.pose[0], batch.vel[0] = (10.0, 10.0, 0.0), 0.0
+    batch.ped_active[0, 0] = True
+    batch.ped_pos[0, 0], batch.ped_vel[0, 0] = (10.0 + 0.4 + 0.2, 10.0), (-0.5, 0.0)  # at the standing bumper
+    alone = batch.classify_contact(0)
+    assert alone["kind"] == "pedestrian into standing AGV" and alone["peer_push_m_s2"] == 0.0
+    # a peer 1.5 m behind the person, driving at them and at the vehicle (west, heading pi): it shoves the person
+    batch.peer_active[0, 0], batch.peer_pos[0, 0], batch.peer_yaw[0, 0] = True, (10.6 + 1.5, 10.0), math.pi
+    batch.peer_target[0, 0], batch.peer_speed[0, 0], batch.peer_blocked_s[0, 0] = 0, 0.6, 0.0
+    batch.world.node_xy[0] = (2.0, 10.0)  # its target node, straight through the person and the vehicle
+    pushed = batch.classify_contact(0)
+    assert pushed["kind"] == "pedestrian into standing AGV"
+    assert float(pushed["peer_push_m_s2"]) > eval_nav.PEER_PUSH_M_S2
+    # the same peer standing (blocked): only its present footprint repels, too far to push the person in
+    batch.peer_blocked_s[0, 0] = 1.0
+    assert float(batch.classify_contact(0)["peer_push_m_s2"]) < eval_nav.PEER_PUSH_M_S2
+
+
+def test_a_subset_of_methods_keeps_the_table_order_and_the_latency_has_its_own_section() -> None:
+    methods = eval_nav.default_methods()
+    picked = eval_nav.select_methods(methods, ["hybrid", "follower"])
+    assert [m.name for m in picked] == ["route follower", "hybrid onboard"]  # the table's order, not the asked
+    assert [m.name for m in eval_nav.select_methods(methods, ["DWA"])] == ["DWA"]  # a row's own name
+    with pytest.raises(ValueError, match="hybrid"):  # an unknown name, answered with the known ones
+        eval_nav.select_methods(methods, ["hybird"])
+    rows = [eval_nav.MethodRow("route follower", "A", None, note="not run")]
+    body = eval_nav.format_section(rows, picked, None, "agv eval nav", 1.0)
+    assert eval_nav.LATENCY_SECTION[1] in body and "p99" not in body  # a pointer, no number measured here
+    lat = eval_nav.Latency(10_000, 0.1, 0.5, 2.0, 0.12)
+    section = eval_nav.format_latency_section(lat, "agv eval nav --latency-only", (0.5, 0.4, 0.3))
+    assert "`.venv/bin/agv eval nav --latency-only`" in section and "p99 0.500 ms" in section
+    assert "0.50 / 0.40 / 0.30" in section
