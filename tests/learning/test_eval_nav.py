@@ -64,13 +64,19 @@ def _reset(variant: str) -> NavBatch:
     return batch
 
 
-def test_contacts_are_told_apart_by_who_moved() -> None:
+def _one_person_at_the_bumper(walk_m_s: float) -> eval_nav._CensusBatch:
+    """The vehicle standing at (10, 10) facing east, one person at its front bumper walking west, nobody else."""
     batch = eval_nav._CensusBatch(evaluation_config("D", "holonomic"), 1, EVAL_SEED)
     batch.reset_all()
     batch.ped_active[0], batch.peer_active[0] = False, False
     batch.pose[0], batch.vel[0] = (10.0, 10.0, 0.0), 0.0
     batch.ped_active[0, 0] = True
-    batch.ped_pos[0, 0], batch.ped_vel[0, 0] = (10.0 + 0.4 + 0.2, 10.0), (-1.0, 0.0)  # walking into its bumper
+    batch.ped_pos[0, 0], batch.ped_vel[0, 0] = (10.0 + 0.4 + 0.2, 10.0), (-walk_m_s, 0.0)
+    return batch
+
+
+def test_contacts_are_told_apart_by_who_moved() -> None:
+    batch = _one_person_at_the_bumper(1.0)  # walking into its bumper
     assert batch.collisions()[0]
     assert batch.classify_contact(0)["kind"] == "pedestrian into standing AGV"
     batch.vel[0] = (0.5, 0.0, 0.0)
@@ -87,12 +93,7 @@ def test_contacts_are_told_apart_by_who_moved() -> None:
 
 
 def test_a_person_pushed_in_by_a_peer_is_told_from_one_walking_in() -> None:
-    batch = eval_nav._CensusBatch(evaluation_config("D", "holonomic"), 1, EVAL_SEED)
-    batch.reset_all()
-    batch.ped_active[0], batch.peer_active[0] = False, False
-    batch.pose[0], batch.vel[0] = (10.0, 10.0, 0.0), 0.0
-    batch.ped_active[0, 0] = True
-    batch.ped_pos[0, 0], batch.ped_vel[0, 0] = (10.0 + 0.4 + 0.2, 10.0), (-0.5, 0.0)  # at the standing bumper
+    batch = _one_person_at_the_bumper(0.5)
     alone = batch.classify_contact(0)
     assert alone["kind"] == "pedestrian into standing AGV" and alone["peer_push_m_s2"] == 0.0
     # a peer 1.5 m behind the person, driving at them and at the vehicle (west, heading pi): it shoves the person

@@ -1,5 +1,6 @@
 """onboard/nav_decision.py: decisions in a decision process give the inline decision's twist one navigation
-cycle later; its budget, a dead process and a bad weights file; the guard runs in the process."""
+cycle later; its budget, a dead process and a bad weights file, the warm-up (the guard in the process:
+tests/onboard/test_nav_node.py, beside the inline guard's tests)."""
 
 from __future__ import annotations
 
@@ -14,14 +15,12 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 import pytest
-import torch
 
 from interfaces.vehicle import load_vehicle
 from onboard.nav_decision import POLICY_PERIOD_US, DecisionMaker, DecisionRequest, warm_before
 from onboard.nav_node import NavigationConfig, NavNode
-from onboard.nav_policy import Actor, PolicyLoadError, action_limits, load_policy, obs_dim, save_policy
+from onboard.nav_policy import PolicyLoadError, load_policy
 from onboard.route_follower import RouteFollower, Waypoint
-from onboard.static_map import StaticMap
 
 REPO = Path(__file__).resolve().parents[2]
 WEIGHTS = REPO / "models" / "nav_sac_holonomic.pt"
@@ -112,32 +111,6 @@ def test_a_bad_weights_file_fails_the_process_start_naming_it(tmp_path: Path) ->
         _node("process", weights=corrupt)
     with pytest.raises(ValueError, match="decision"):
         NavigationConfig(mode="policy", weights=WEIGHTS, decision="thread")
-
-
-def test_the_hybrids_guard_runs_in_the_decision_process(tmp_path: Path) -> None:
-    act = action_limits("residual", SPEC.limits)
-    torch.manual_seed(0)
-    actor = Actor(act.act_dim, obs_dim=obs_dim("residual"))
-    actor.zero_mean_output()
-    weights = tmp_path / "zero_residual.pt"
-    save_policy(weights, actor, act, {"note": "zero"})
-    beams = np.asarray(SPEC.scanner.beam_angles_rad())
-    ranges: list[float | None] = [None] * len(beams)
-    for i in np.argsort(np.abs(beams))[:2]:
-        ranges[int(i)] = 1.2 / math.cos(float(beams[i]))  # a person 1.2 m ahead on an empty floor
-    pose, velocity, goal, stop, base = (10.0, 10.0, 0.0), (0.8, 0.0, 0.0), (15.0, 10.0), (18.0, 10.0), (0.8, 0.0, 0.0)
-    node = NavNode(NavigationConfig(mode="policy", weights=weights, decision="process"), SPEC,
-                   static_map=StaticMap([], (20.0, 20.0)))
-    try:
-        assert node.guarded and node.guard is None  # the guard's state lives in the process
-        node.command(0, ranges, pose, velocity, goal, stop, base)
-        assert node.decision_ready(ANSWER_WAIT_S)
-        vx, vy, _ = node.command(NAV_PERIOD_US, ranges, pose, velocity, goal, stop, base)
-        assert math.hypot(vx, vy) < 0.5 or abs(vy) > 0.1  # 1.2 m at 0.8 m/s: the proposal would not stop in time
-        guard = node.summary()["guard"]
-        assert guard["steps"] == 1 and guard["replaced"] == 1
-    finally:
-        node.close()
 
 
 class _CountingPolicy:

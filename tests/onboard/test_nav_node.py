@@ -189,6 +189,23 @@ def test_without_a_site_map_or_with_the_guard_off_the_hybrid_drives_unguarded(tm
     assert holo.guard is None
 
 
+def test_the_hybrids_guard_runs_in_the_decision_process_too(tmp_path: Path) -> None:
+    """decision="process" (onboard/nav_decision.py): the guard and its tracks live in the decision process."""
+    pose, velocity, goal, stop, base = (10.0, 10.0, 0.0), (0.8, 0.0, 0.0), (15.0, 10.0), (18.0, 10.0), (0.8, 0.0, 0.0)
+    node = NavNode(NavigationConfig(mode="policy", weights=_zero_residual(tmp_path), decision="process"), SPEC,
+                   static_map=StaticMap([], (20.0, 20.0)))
+    try:
+        assert node.guarded and node.guard is None
+        node.command(0, _person_ahead(1.2), pose, velocity, goal, stop, base)
+        assert node.decision_ready(30.0)  # a loaded machine: the decision itself takes milliseconds
+        vx, vy, _ = node.command(NAV_PERIOD_US, _person_ahead(1.2), pose, velocity, goal, stop, base)
+        assert math.hypot(vx, vy) < 0.5 or abs(vy) > 0.1  # 1.2 m at 0.8 m/s: the proposal would not stop in time
+        guard = node.summary()["guard"]
+        assert guard["steps"] == 1 and guard["replaced"] == 1
+    finally:
+        node.close()
+
+
 def test_decisions_at_10_hz_hold_the_twist_between() -> None:
     node = policy_node()
     twists = [node.command(k * NAV_PERIOD_US, scan(), POSE, VELOCITY, GOAL, STOP, follower_twist())
