@@ -174,7 +174,7 @@ class OnboardComputer:
         self._last_tpdo_counts: tuple[int, ...] = ()
         self._online = False
         self._last_state_us: int | None = None
-        self._last_visualization_us: int | None = None  # the visualization grid's slot last published
+        self._visualization_slot: int | None = None  # the visualization grid's slot last published
         self._published_events = -1
         self._published_mode: Mode | None = None
         self._published_errors = 0
@@ -528,10 +528,10 @@ class OnboardComputer:
         # On its own grid, half a period after the state's: the two 1 Hz messages in one cycle made the
         # onboard's most expensive cycles (issue 4).
         slot = (now_us - VISUALIZATION_PHASE_US) // (rates.VISUALIZATION_PERIOD_MS * 1000)
-        if slot >= 0 and slot != self._last_visualization_us:
+        if slot >= 0 and slot != self._visualization_slot:
             self.link.send(Visualization(*self.link.header(Topic.VISUALIZATION), agv_position=self._position(),
                                          velocity=self._velocity()))
-            self._last_visualization_us = slot
+            self._visualization_slot = slot
 
     def _position(self) -> AgvPosition:
         std = self.ekf.position_std_m
