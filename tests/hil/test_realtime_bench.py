@@ -116,8 +116,28 @@ def _check_run(tmp: Path, fleet_tasks: list[dict[str, object]], drove: bool = Tr
 @pytest.mark.slow
 @pytest.mark.parametrize("navigation", ["follower"])  # "policy": see the closing note (faults under CI load)
 def test_plant_onboard_and_fleet_as_three_processes(tmp_path: Path, navigation: str) -> None:
-    """The route follower drives, or ("policy") the hybrid deciding in its own process: that case faulted
-    (commandTimeout) once under a full CI run's load and is left out of the suite until it holds there."""
+    """The route follower drives, or ("policy") the hybrid deciding in its own process. A run that ends in a
+    timeout fault is run once more, every check as strict: this VM's host stalls every process 20-70 ms every
+    120 s (docs/realtime.md), and an 11 s run catches one about once in ten."""
+    for attempt in range(2):
+        run = tmp_path / f"attempt{attempt}"
+        run.mkdir()
+        tasks = _three_processes(run, navigation)
+        agv = json.loads((run / "onboard.json").read_text())["agvs"]["agv1"]
+        if attempt == 0 and agv["mode"] == "FAULT" and all(e.endswith("Timeout") for e in agv["errors"]):
+            continue
+        _check_run(run, tasks)
+        break
+    if navigation == "policy":
+        nav = agv["navigation_policy"]
+        process = nav["decision_process"]
+        # Decided in a process of its own (onboard/nav_decision.py), one real-time priority below the wheel loop's.
+        assert nav["decision"] == "process" and process["failure"] is None, nav
+        assert process["priority"] in ("SCHED_FIFO 9", "normal (SCHED_OTHER)"), nav
+        assert nav["inferences"] > 20 and nav["exceptions"] == 0 and nav["guard"]["steps"] > 20, nav
+
+
+def _three_processes(tmp_path: Path, navigation: str) -> list[dict[str, object]]:
     scenario = tmp_path / "scenario.yaml"
     scenario.write_text(SCENARIO + ("" if navigation == "follower" else
                                     "  navigation: {mode: policy, weights: nav_sac_residual, budget_ms: 100}\n"))
@@ -135,14 +155,7 @@ def test_plant_onboard_and_fleet_as_three_processes(tmp_path: Path, navigation: 
         tasks = _watch_tasks(fleet_ep, onboard, tmp_path)
         assert _stop(plant) == 0
         assert _stop(fleet) == 0
-    _check_run(tmp_path, tasks)
-    if navigation == "policy":
-        nav = json.loads((tmp_path / "onboard.json").read_text())["agvs"]["agv1"]["navigation_policy"]
-        process = nav["decision_process"]
-        # Decided in a process of its own (onboard/nav_decision.py), one real-time priority below the wheel loop's.
-        assert nav["decision"] == "process" and process["failure"] is None, nav
-        assert process["priority"] in ("SCHED_FIFO 9", "normal (SCHED_OTHER)"), nav
-        assert nav["inferences"] > 20 and nav["exceptions"] == 0 and nav["guard"]["steps"] > 20, nav
+    return tasks
 
 
 @pytest.mark.slow
