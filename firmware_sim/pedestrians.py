@@ -19,7 +19,10 @@ Forces per unit mass (m/s^2), r the body radius:
   along its outward normal;
 - AGV: A_v exp((r - d)/B_v), d measured to the footprint where the AGV will be at the time of closest
   approach along its velocity (at most `agv_anticipation_s` ahead), so people clear the path of a
-  moving vehicle rather than its present position. No field of view: AGVs are heard.
+  moving vehicle rather than its present position. No field of view: AGVs are heard. A scripted box
+  that does not brake for people (`anticipated_by_people` False: a navigation episode's patrolling peer)
+  pushes from where it is: moved on ahead, its footprint carried a person in its lane along with it at
+  9-24 m/s^2 where a person steps aside (docs/decisions.md, decision 72).
 
 Semi-implicit Euler at the crowd's step, speed capped at `max_speed_factor` v0. After each step the
 positions are made admissible: overlapping pedestrians are pushed apart, nobody stands inside an AGV,
@@ -102,6 +105,8 @@ class Vehicle(Protocol):
     def velocity_world(self) -> tuple[float, float]: ...
     @property
     def spec(self) -> VehicleSpec: ...
+    @property
+    def anticipated_by_people(self) -> bool: ...  # people clear where it will be (else where it is)
 
 
 @dataclass(eq=False)
@@ -560,10 +565,10 @@ def _boxes_clearance_m(boxes: _Boxes, points: FloatArray) -> FloatArray:
 
 
 def _vehicle_boxes(vehicles: Sequence[Vehicle]) -> tuple[_Boxes, FloatArray] | None:
-    """The AGVs' footprints and world velocities (V, 2), or None without AGVs."""
+    """The AGVs' footprints and the world velocities (V, 2) people anticipate, or None without AGVs."""
     if not vehicles:
         return None
-    rows = [(v.x_m, v.y_m, v.spec.chassis.length_m / 2, v.spec.chassis.width_m / 2, v.yaw_rad, v.velocity_world[0],
-             v.velocity_world[1]) for v in vehicles]
+    rows = [(v.x_m, v.y_m, v.spec.chassis.length_m / 2, v.spec.chassis.width_m / 2, v.yaw_rad,
+             *(v.velocity_world if v.anticipated_by_people else (0.0, 0.0))) for v in vehicles]
     a = np.array(rows, dtype=np.float64)
     return _Boxes(a[:, 0:2], a[:, 2:4], np.cos(a[:, 4]), np.sin(a[:, 4])), a[:, 5:7]

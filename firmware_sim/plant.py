@@ -36,6 +36,8 @@ class CollisionEvent:
 class AgvBody:
     """One AGV chassis in the plant, with its four wheels' mechanical state."""
 
+    anticipated_by_people = True  # the crowd clears where it will be (firmware_sim/pedestrians.py)
+
     def __init__(self, plant: Plant, name: str, spec: VehicleSpec, x_m: float, y_m: float, yaw_rad: float) -> None:
         self.plant = plant
         self.name = name
@@ -183,7 +185,10 @@ class AgvBody:
 class KinematicVehicle:
     """A peer AGV without a drive model (navigation episodes, hil/nav_episode.py): a box of the vehicle's
     chassis moved by position, like a pedestrian. The ego AGV's contacts with it are collision events, the
-    scanner sees it, and the crowd keeps clear of it as of any AGV (it has the crowd's `Vehicle` face)."""
+    scanner sees it, and the crowd keeps clear of it (it has the crowd's `Vehicle` face) where it is: it does
+    not brake for people, so they are not pushed ahead of it (decision 72)."""
+
+    anticipated_by_people = False
 
     def __init__(self, plant: Plant, name: str, spec: VehicleSpec, x_m: float, y_m: float, yaw_rad: float) -> None:
         self.plant = plant

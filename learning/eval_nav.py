@@ -414,7 +414,7 @@ class _CensusBatch(NavBatch):
     def classify_contact(self, i: int) -> dict[str, float | str]:
         """Who touched whom in environment i: static geometry, a pedestrian (who closed faster along the
         line between them), a peer AGV. Speeds are world-frame, m/s; for a person, `peer_push_m_s2` is the peer
-        AGVs' repulsion on them toward the vehicle (the crowd's social force, nav_env `_agv_repulsion`)."""
+        AGVs' repulsion on them toward the vehicle (the crowd's social force, nav_env `peer_repulsion`)."""
         xy, yaw = self.pose[i, 0:2], self.pose[i, 2]
         c, s = math.cos(yaw), math.sin(yaw)
         v_world = np.array([c * self.vel[i, 0] - s * self.vel[i, 1], s * self.vel[i, 0] + c * self.vel[i, 1]])
@@ -429,7 +429,7 @@ class _CensusBatch(NavBatch):
             agv_in = float(v_world @ n_out)  # the vehicle's speed toward the person
             kind = ("pedestrian into standing AGV" if standing else
                     "pedestrian closing faster" if ped_in >= agv_in else "AGV closing faster")
-            push = self._agv_repulsion(self.peer_pos, self.peer_velocity(), self.peer_yaw, self.peer_active)[i, k]
+            push = self.peer_repulsion()[i, k]
             return {"kind": kind, "agv_speed_m_s": speed, "other_in_m_s": ped_in, "agv_in_m_s": agv_in,
                     "peer_push_m_s2": float(-(push @ n_out))}
         peers = boxes_overlap(xy[None], self.half_m, np.array([yaw]), self.peer_pos[i], self.half_m,

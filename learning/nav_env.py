@@ -50,7 +50,7 @@ FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 BoolArray = npt.NDArray[np.bool_]
 
-ENV_VERSION = "nav-env/3"  # bump when dynamics, reward or observation change: the model card records it
+ENV_VERSION = "nav-env/4"  # bump when dynamics, reward or observation change: the model card records it
 # Read as data only; from this file, not from `interfaces.__file__`: a test folder named `interfaces` on
 # sys.path can make that a namespace package without a file.
 LAYOUT_DIR = Path(__file__).resolve().parents[1] / "hil" / "layouts"
@@ -478,14 +478,14 @@ class NavBatch:
         mask = self.ped_active[:, :, None] & self.ped_active[:, None, :] & ~np.eye(self.max_peds, dtype=bool)
         mag = np.where(mask, 2.0 * np.exp((2 * r - dd) / 0.3), 0.0)
         force += (mag[..., None] * diff / dd[..., None]).sum(2)
-        # and keep clear of the vehicle and of the peers (boxes) where they will be (decision 64: the plant's
-        # model, firmware_sim/pedestrians.py): the footprint moved on along its velocity to the time of
-        # closest approach, at most `pedestrian_agv_anticipation_s` ahead
+        # and keep clear of the vehicle where it will be (decision 64: the plant's model,
+        # firmware_sim/pedestrians.py): its footprint moved on along its velocity to the time of closest
+        # approach, at most `pedestrian_agv_anticipation_s` ahead; and of the peers where they are (decision 72)
         c, s = np.cos(self.pose[:, 2]), np.sin(self.pose[:, 2])
         v_agv = np.stack([c * self.vel[:, 0] - s * self.vel[:, 1], s * self.vel[:, 0] + c * self.vel[:, 1]], -1)
         force += self._agv_repulsion(self.pose[:, None, 0:2], v_agv[:, None, :], self.pose[:, None, 2],
                                      np.ones((self.n, 1), dtype=bool))
-        force += self._agv_repulsion(self.peer_pos, self.peer_velocity(), self.peer_yaw, self.peer_active)
+        force += self.peer_repulsion()
         self.ped_vel += force * dt
         speed = np.hypot(self.ped_vel[..., 0], self.ped_vel[..., 1])
         cap = 1.3 * self.ped_speed
@@ -527,6 +527,12 @@ class NavBatch:
         moving = ~(self.peer_blocked_s > 0.0) & (dist > 0.05) & self.peer_active
         u = e / np.maximum(dist, 1e-9)[..., None]
         return np.asarray(np.where(moving[..., None], u * self.peer_speed[..., None], 0.0))
+
+    def peer_repulsion(self) -> FloatArray:
+        """The peers' push on each pedestrian (N, P, 2), from their present footprints (decision 72): the
+        peers patrol without braking for people, and a footprint moved on ahead of such a box pushed a person
+        in its lane along with it (9-24 m/s^2, nav-env/3) where a person would step aside."""
+        return self._agv_repulsion(self.peer_pos, np.zeros_like(self.peer_pos), self.peer_yaw, self.peer_active)
 
     def _agv_repulsion(self, centre: FloatArray, velocity: FloatArray, yaw: FloatArray,
                        active: BoolArray) -> FloatArray:

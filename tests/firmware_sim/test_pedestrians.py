@@ -45,6 +45,7 @@ class StubAgv:
     yaw_rad: float
     spec: VehicleSpec
     velocity_world: tuple[float, float] = (0.0, 0.0)
+    anticipated_by_people: bool = True
 
 
 def _layout(size_m: tuple[float, float], nodes: list[tuple[str, float, float, str]],
@@ -189,6 +190,26 @@ def test_pedestrians_step_aside_for_an_agv_driving_at_them(spec: VehicleSpec) ->
         nearest_m = min(nearest_m, _agv_clearance_m(crowd, agv))
     assert agv.x_m > 15.0
     assert nearest_m > 0.2
+
+
+def _push_ahead_m_s(spec: VehicleSpec, speed_m_s: float, anticipated: bool) -> float:
+    """The velocity (x) a person standing 1.5 m ahead of a box's face gets in 0.5 s, the box at
+    `speed_m_s` toward them but held in place, so that only its velocity differs."""
+    crowd = Crowd(_room(), np.random.default_rng(7), 1)
+    crowd.place(crowd.pedestrians[0], 8.0, 4.0, dwell_s=1e9)
+    box = StubAgv(6.5 - spec.chassis.length_m / 2, 4.0, 0.0, spec, (speed_m_s, 0.0), anticipated)
+    for _ in range(round(0.5 / CROWD_DT_S)):
+        crowd.step(CROWD_DT_S, [box])
+    return float(crowd.velocities_m_s[0, 0])
+
+
+def test_people_clear_where_a_vehicle_will_be_but_a_scripted_box_only_where_it_is(spec: VehicleSpec) -> None:
+    standing = _push_ahead_m_s(spec, 0.0, anticipated=True)
+    assert standing > 0.0  # pushed away from the face
+    # decision 72: a box that does not brake for people (a navigation episode's peer) pushes from where it
+    # is, as if it stood there, rather than carrying the person ahead of it
+    assert _push_ahead_m_s(spec, 0.8, anticipated=False) == standing
+    assert _push_ahead_m_s(spec, 0.8, anticipated=True) > 2 * standing
 
 
 def test_a_seed_gives_the_same_walk() -> None:

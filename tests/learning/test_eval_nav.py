@@ -96,15 +96,19 @@ def test_a_person_pushed_in_by_a_peer_is_told_from_one_walking_in() -> None:
     batch = _one_person_at_the_bumper(0.5)
     alone = batch.classify_contact(0)
     assert alone["kind"] == "pedestrian into standing AGV" and alone["peer_push_m_s2"] == 0.0
-    # a peer 1.5 m behind the person, driving at them and at the vehicle (west, heading pi): it shoves the person
-    batch.peer_active[0, 0], batch.peer_pos[0, 0], batch.peer_yaw[0, 0] = True, (10.6 + 1.5, 10.0), math.pi
+    # a peer right behind the person (its face 5 cm from them), driving at them and at the vehicle (west,
+    # heading pi): it shoves the person in
+    face_to_centre_m = float(batch.half_m[0]) + batch.config.pedestrian_radius_m
+    batch.peer_active[0, 0], batch.peer_yaw[0, 0] = True, math.pi
+    batch.peer_pos[0, 0] = (10.6 + face_to_centre_m + 0.05, 10.0)
     batch.peer_target[0, 0], batch.peer_speed[0, 0], batch.peer_blocked_s[0, 0] = 0, 0.6, 0.0
     batch.world.node_xy[0] = (2.0, 10.0)  # its target node, straight through the person and the vehicle
     pushed = batch.classify_contact(0)
     assert pushed["kind"] == "pedestrian into standing AGV"
     assert float(pushed["peer_push_m_s2"]) > eval_nav.PEER_PUSH_M_S2
-    # the same peer standing (blocked): only its present footprint repels, too far to push the person in
-    batch.peer_blocked_s[0, 0] = 1.0
+    # the same peer 1 m further back: it repels from where it is (decision 72), too far to push the person in,
+    # though it drives at them (nav-env/3 pushed from where it would be, and this was a shove)
+    batch.peer_pos[0, 0] = (10.6 + face_to_centre_m + 1.05, 10.0)
     assert float(batch.classify_contact(0)["peer_push_m_s2"]) < eval_nav.PEER_PUSH_M_S2
 
 

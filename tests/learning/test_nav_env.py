@@ -23,7 +23,7 @@ from learning.nav_env import (
 EMPTY = NavEnvConfig(layout="A", pedestrians=(0, 0), peer_agvs=(0, 0), scanner_noise_m=(0.0, 0.0))
 
 
-def _run(seed: int, steps: int = 400) -> tuple[np.ndarray, np.ndarray, list[str]]:
+def _run(seed: int, steps: int = 520) -> tuple[np.ndarray, np.ndarray, list[str]]:
     batch = NavBatch(NavEnvConfig(), 4, seed)
     obs = [batch.reset_all()]
     rewards, outcomes = [], []
@@ -41,7 +41,7 @@ def test_same_seed_same_episodes_other_seed_other_episodes() -> None:
     obs_b, rew_b, out_b = _run(7)
     np.testing.assert_array_equal(obs_a, obs_b)
     np.testing.assert_array_equal(rew_a, rew_b)
-    assert out_a == out_b and out_a  # episodes did end (random actions collide or time out)
+    assert out_a == out_b and out_a  # episodes did end (random actions collide, or time out at 500 steps)
     obs_c, _, _ = _run(8)
     assert not np.array_equal(obs_a, obs_c)
 
@@ -200,3 +200,23 @@ def test_pedestrians_keep_clear_of_a_standing_vehicle_and_of_a_moving_ones_path(
     assert _walker_toward_vehicle(15.0, 0.5) > r
     # and without the repulsion the same person walks into it (what nav-env/2's weak push let happen)
     assert _walker_toward_vehicle(0.0, 0.0) < r
+
+
+def test_peers_push_people_from_where_they_are_the_vehicle_from_where_it_will_be() -> None:
+    """Decision 72: a peer patrols without braking for people, so its push is its present footprint's."""
+    cfg = NavEnvConfig(layout="D", pedestrians=(1, 1), peer_agvs=(1, 1))
+    batch = NavBatch(cfg, 1, seed=1)
+    batch.reset_all()
+    w = batch.world
+    node, nb = 0, int(w.neighbours[0, 0])
+    toward = w.node_xy[nb] - w.node_xy[node]
+    u = toward / np.hypot(*toward)
+    batch.peer_pos[0, 0], batch.peer_yaw[0, 0], batch.peer_target[0, 0] = w.node_xy[node], math.atan2(u[1], u[0]), nb
+    batch.peer_blocked_s[0, 0] = 0.0
+    batch.ped_pos[0, 0] = w.node_xy[node] + (batch.half_m[0] + 0.25 + 1.0) * u  # 1 m ahead of the peer's face
+    moving = batch.peer_velocity()
+    assert np.hypot(*moving[0, 0]) > 0.3  # the peer drives at the person
+    from_present = batch._agv_repulsion(batch.peer_pos, np.zeros_like(moving), batch.peer_yaw, batch.peer_active)
+    np.testing.assert_array_equal(batch.peer_repulsion(), from_present)
+    anticipated = batch._agv_repulsion(batch.peer_pos, moving, batch.peer_yaw, batch.peer_active)
+    assert float(anticipated[0, 0] @ u) > 3 * float(from_present[0, 0] @ u) > 0.0  # nav-env/3 carried them on
