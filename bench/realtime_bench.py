@@ -146,7 +146,8 @@ def _observer(endpoint: str, key: str, rt_priority: int, mcap: Path | None = Non
 
 def processes(duration_s: float, rt_priority: int, spin_us: int | None, out: Path,
               mcap_dir: Path | None = None, weights: str | None = None,
-              nav_decision: str = "process", nav_warm_up_ms: float = 2.0) -> dict[str, Any]:
+              nav_decision: str = "process", nav_warm_up_ms: float = 2.0,
+              cpu_wakeup_latency_us: int | None = 0) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     scenario = out / "scenario.yaml"
     tasks = []
@@ -164,6 +165,8 @@ def processes(duration_s: float, rt_priority: int, spin_us: int | None, out: Pat
         "layout_path": str(LAYOUTS_DIR / "small_warehouse.yaml"), "db_path": str(out / "fleet.sqlite"),
         "listen": [fleet_ep], "connect": [], "rate_hz": 10.0}}))
     rt = ["--rt-priority", str(rt_priority)] + ([] if spin_us is None else ["--spin-us", str(spin_us)])
+    if cpu_wakeup_latency_us is not None:
+        rt += ["--cpu-wakeup-latency-us", str(cpu_wakeup_latency_us)]
     if mcap_dir is not None:
         mcap_dir.mkdir(parents=True, exist_ok=True)
     mcap = {name: [] if mcap_dir is None else ["--mcap", str(mcap_dir / f"{name}.mcap")]
@@ -236,6 +239,9 @@ def main() -> int:
                         help="with --navigation-weights: where the policy decides (agv onboard run --nav-decision)")
     parser.add_argument("--nav-warm-up-ms", type=float, default=2.0,
                         help="with --navigation-weights: agv onboard run --nav-warm-up-ms (0: off)")
+    parser.add_argument("--cpu-wakeup-latency-us", type=int, default=0, metavar="US",
+                        help="plant and onboard hold /dev/cpu_dma_latency at US (default 0, as cyclictest: no CPU "
+                        "halts while they run; -1: leave the idle states alone)")
     parser.add_argument("--mcap-dir", type=Path, help="record plant.mcap, onboard.mcap and observer.mcap here "
                         "(then: agv profile DIR/*.mcap; docs/profiling.md)")
     args = parser.parse_args()
@@ -252,7 +258,8 @@ def main() -> int:
             pace += result[0]
     with tempfile.TemporaryDirectory(prefix="agv-rt-") as tmp:
         r = processes(args.duration_s, args.rt_priority, args.spin_us, args.out or Path(tmp), args.mcap_dir,
-                      args.navigation_weights, args.nav_decision, args.nav_warm_up_ms)
+                      args.navigation_weights, args.nav_decision, args.nav_warm_up_ms,
+                      None if args.cpu_wakeup_latency_us < 0 else args.cpu_wakeup_latency_us)
     load_after = os.getloadavg()
     wheel, ws = r["wheel"], r["wheel_sched"]
     p = wheel["period_wall_clock"]
@@ -262,7 +269,8 @@ def main() -> int:
     lines = [
         f"Command: `.venv/bin/python {command}`  ",
         f"Machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}; load average "
-        f"{load_before[0]:.1f} before, {load_after[0]:.1f} after (1 min); priority {r['onboard']['priority']}.",
+        f"{load_before[0]:.1f} before, {load_after[0]:.1f} after (1 min); priority {r['onboard']['priority']}; "
+        f"CPU wake-up latency {r['onboard'].get('cpu_wakeup_latency', 'not requested')}.",
         "",
         f"Three processes (`agv plant serve`, `agv onboard run`, `agv fleet serve`) for {args.duration_s:g} s, one "
         f"vehicle driving tasks in small_warehouse: {r['tasks_done']} of {r['tasks_known']} tasks done (fleet "

@@ -22,6 +22,7 @@ import json
 import logging
 import os
 import resource
+import struct
 import threading
 import time
 from collections import deque
@@ -479,6 +480,30 @@ def set_realtime_priority(priority: int) -> str:
         log.warning("SCHED_FIFO %d refused (%s): running at normal priority", priority, exc)
         return f"normal (SCHED_FIFO {priority} refused: {exc})"
     return f"SCHED_FIFO {priority}"
+
+
+CPU_DMA_LATENCY = Path("/dev/cpu_dma_latency")  # the kernel's PM QoS request for the CPUs' wake-up latency
+_cpu_latency_requests: list[int] = []  # open requests (file descriptors): a request lasts while its file is open
+
+
+def hold_cpu_wakeup_latency(max_us: int | None, device: Path = CPU_DMA_LATENCY) -> str:
+    """Ask the kernel (PM QoS) to keep every CPU able to wake within `max_us`, for the rest of this process:
+    cpuidle then picks no idle state slower than that (0: poll, never halt). This is what cyclictest does by
+    default, and what real-time hosts are set up with: a halted CPU (here a halted vCPU of a VM) wakes up
+    late and with cold caches. Costs power: an idle CPU spins. None: leave the idle states alone. Returns
+    what was done, for the summary; a refusal is reported, not raised (the run goes on without it)."""
+    if max_us is None:
+        return "not requested"
+    if max_us < 0:
+        raise ValueError(f"CPU wake-up latency must be >= 0 us, got {max_us}")
+    try:
+        fd = os.open(device, os.O_WRONLY)
+    except OSError as exc:
+        log.warning("CPU wake-up latency %d us refused (%s): the idle states stay as they are", max_us, exc)
+        return f"not held ({device}: {exc.strerror})"
+    os.write(fd, struct.pack("=i", max_us))  # the binary form: a 32-bit int in microseconds
+    _cpu_latency_requests.append(fd)
+    return f"{max_us} us ({device} held)"
 
 
 def write_summary(path: Path, summary: dict[str, Any]) -> dict[str, Any]:

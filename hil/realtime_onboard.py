@@ -112,6 +112,7 @@ class OnboardProcess:
         self.ended_by = "not run"
         self.frames_flushed = 0
         self.priority = "normal (SCHED_OTHER)"  # set by the caller that changed it (set_realtime_priority)
+        self.cpu_wakeup_latency = "not requested"  # likewise (hold_cpu_wakeup_latency)
 
     def run(self, duration_s: float | None = None, stop: threading.Event | None = None) -> None:
         self.ended_by = self.scheduler.run(duration_s, stop, before_first=self._flush_bus)
@@ -143,7 +144,7 @@ class OnboardProcess:
         }
         sched = self.scheduler.summary()
         return {
-            "mode": "realtime", "priority": self.priority,
+            "mode": "realtime", "priority": self.priority, "cpu_wakeup_latency": self.cpu_wakeup_latency,
             "process": "onboard", "scenario": self.scenario.name, "agv": self.agv_id,
             "can": self.can_spec, "ended_by": self.ended_by, "wall_time_s": sched["wall_s"],
             "warm_up_ms": self.warm_up_ms, "can_frames_flushed_at_start": self.frames_flushed,

@@ -138,6 +138,7 @@ class PlantServer:
         self._released = 0
         self.ended_by = "not run"
         self.priority = "normal (SCHED_OTHER)"  # set by the caller that changed it (set_realtime_priority)
+        self.cpu_wakeup_latency = "not requested"  # likewise (hold_cpu_wakeup_latency)
         add = self.scheduler.add
         add("fleet_manager", "plant", self._release_tasks)
         add("fleet_manager", "plant", self._sample)
@@ -243,7 +244,7 @@ class PlantServer:
             }
         hub = self.hub_stats if self.hub is None else {"address": self.hub.address, "running": True}
         return {
-            "mode": "realtime", "priority": self.priority,
+            "mode": "realtime", "priority": self.priority, "cpu_wakeup_latency": self.cpu_wakeup_latency,
             "process": "plant", "scenario": self.scenario.name, "seed": self.seed,
             "ended_by": self.ended_by, "wall_time_s": self.scheduler.summary()["wall_s"],
             "sim_time_s": round(self.plant.time_s, 3),

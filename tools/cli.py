@@ -195,6 +195,9 @@ def _add_realtime_parsers(commands: argparse._SubParsersAction[argparse.Argument
                        help=f"spin this long before each release (default {DEFAULT_SPIN_US}; bench/realtime_bench.py)")
         p.add_argument("--rt-priority", type=int, default=0, metavar="N",
                        help="run under SCHED_FIFO at priority N (1-99, needs CAP_SYS_NICE; default: normal)")
+        p.add_argument("--cpu-wakeup-latency-us", type=int, metavar="US",
+                       help="hold the kernel's PM QoS request (/dev/cpu_dma_latency) at US while running: no CPU "
+                       "idles in a state slower to leave (0: poll; as cyclictest; default: leave them)")
     zenoh_cmd = commands.add_parser("zenoh", help="Zenoh infrastructure").add_subparsers(
         dest="zenoh_command", required=True)
     router = zenoh_cmd.add_parser("router", help="a router-mode Zenoh session (no zenohd needed)")
@@ -207,7 +210,7 @@ def _realtime(args: argparse.Namespace) -> int:
     import threading
 
     from fleet_manager.daemon import stop_on_signals
-    from hil.realtime import run_router, set_realtime_priority
+    from hil.realtime import hold_cpu_wakeup_latency, run_router, set_realtime_priority
     from hil.scenario import DEFAULT_SCENARIO, load_scenario
 
     if args.command == "zenoh":
@@ -217,6 +220,7 @@ def _realtime(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario or DEFAULT_SCENARIO)
     stop = threading.Event()
     priority = set_realtime_priority(args.rt_priority)
+    cpu_wakeup_latency = hold_cpu_wakeup_latency(args.cpu_wakeup_latency_us)
     server: Any
     if args.command == "plant":
         from hil.realtime_plant import PlantServer
@@ -233,6 +237,7 @@ def _realtime(args: argparse.Namespace) -> int:
                                 nav_decision=args.nav_decision, nav_warm_up_ms=args.nav_warm_up_ms)
         print(f"agv onboard run: {args.agv_id} on {server.can_spec}, Zenoh {args.zenoh}", flush=True)
     server.priority = priority
+    server.cpu_wakeup_latency = cpu_wakeup_latency
     try:
         with stop_on_signals(stop):
             server.run(args.duration_s, stop)

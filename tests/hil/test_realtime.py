@@ -4,11 +4,16 @@ from __future__ import annotations
 
 import gc
 import itertools
+import os
+import struct
 import time
+from pathlib import Path
 
 import can
+import pytest
 
-from hil.realtime import GcPauses, RealtimeClock, RealtimeScheduler, SendTimeGate, Stall
+from hil import realtime
+from hil.realtime import GcPauses, RealtimeClock, RealtimeScheduler, SendTimeGate, Stall, hold_cpu_wakeup_latency
 from interfaces.can.tcp_bus import TcpCanHub
 from interfaces.rates import RATE_GROUPS, RATES
 
@@ -168,3 +173,17 @@ def test_gc_overlap_and_the_cause_rule() -> None:
     assert Stall(0.0, "wheel_loop", "late start", 4.0, 3.5, 0.1, 0.0).cause == "unexplained"
     assert Stall(0.0, "wheel_loop", "late start", 4.0, 0.2, 1.0, 0.9).cause == "unexplained"
     assert Stall(0.0, "wheel_loop", "late start", 4.0, 0.0, 0.0, 0.0, backlog_ms=3.0).cause == "backlog"
+
+
+def test_the_cpu_wakeup_latency_request_is_written_and_held_or_its_refusal_reported(tmp_path: Path) -> None:
+    device = tmp_path / "cpu_dma_latency"  # the kernel's file reads the 32-bit request as this one is written
+    device.write_bytes(b"")
+    held = list(realtime._cpu_latency_requests)
+    assert hold_cpu_wakeup_latency(0, device) == f"0 us ({device} held)"
+    assert struct.unpack("=i", device.read_bytes()) == (0,)
+    assert len(realtime._cpu_latency_requests) == len(held) + 1  # open: the request lasts with the process
+    os.close(realtime._cpu_latency_requests.pop())
+    assert hold_cpu_wakeup_latency(None, device) == "not requested"
+    assert hold_cpu_wakeup_latency(5, tmp_path / "absent").startswith("not held (")
+    with pytest.raises(ValueError, match=">= 0"):
+        hold_cpu_wakeup_latency(-1, device)
