@@ -308,6 +308,10 @@ def main() -> int:
         if where == "process":
             dp = nav["decision_process"]
             resp = dp["response_us"]
+            cpu = dp.get("inference_on_cpu_us")
+            if cpu:  # wall time less CPU time: what the preemptions by plant and wheel loop add
+                lines[-3:-3] = [f"| of which on the CPU (thread time; the rest preempted or woken late) | "
+                                f"{cpu['p50']:.0f} | {cpu['p99']:.0f} | {cpu['max']:.0f} | |"]
             lines.append(f"Decisions in their own process (`--nav-decision process`, decision 67): response, request "
                          f"to result, p50 {resp['p50'] / 1e3:.2f} ms, p99 {resp['p99'] / 1e3:.2f} ms, max "
                          f"{resp['max'] / 1e3:.2f} ms; {dp['busy_slots']} slots found the previous decision still "

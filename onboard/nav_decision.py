@@ -101,6 +101,7 @@ class DecisionResult:
     exception: str | None
     guard: GuardOutcome | None  # None: no guard ran
     finished_ns: int  # time.monotonic_ns when the result was ready
+    inference_cpu_ns: int | None = None  # the thread's CPU time in inference_ns: the rest is waiting (preempted)
 
 
 def nav_policy_module() -> Any:
@@ -194,6 +195,8 @@ class DecisionMaker:
         in_budget = False
         exception: str | None = None
         start_ns = self._clock_ns()
+        cpu_start_ns = time.thread_time_ns()
+        inference_cpu_ns: int | None = None
         try:
             obs = self.observation(req.ranges_m, req.pose, req.velocity_body, req.goal_xy_m, req.previous_command,
                                    req.follower_twist)
@@ -206,6 +209,7 @@ class DecisionMaker:
             exception = f"{type(exc).__name__}: {exc}"[:200]
         else:
             inference_ns = self._clock_ns() - start_ns
+            inference_cpu_ns = time.thread_time_ns() - cpu_start_ns
             in_budget = inference_ns <= self._budget_ns
             if in_budget:
                 proposal = float(out[0]), float(out[1]), float(out[2])
@@ -220,7 +224,8 @@ class DecisionMaker:
             else:
                 if guarded is not None:
                     twist = guarded
-        return DecisionResult(req.job, twist, inference_ns, in_budget, exception, outcome, time.monotonic_ns())
+        return DecisionResult(req.job, twist, inference_ns, in_budget, exception, outcome, time.monotonic_ns(),
+                              inference_cpu_ns)
 
     def _guarded(self, proposal: Twist, req: DecisionRequest) -> tuple[Twist | None, GuardOutcome]:
         """The guard's twist for this decision (None where it keeps the proposal), and what it did."""

@@ -143,6 +143,7 @@ class NavNode:
         self.min_decision_interval_us: int | None = None
         self.latency_ns = LogHistogram()  # observation + forward pass
         self.response_ns = LogHistogram()  # process: request sent -> result in (the decision, guard included)
+        self.inference_cpu_ns = LogHistogram()  # process: the decision thread's CPU time in latency_ns
         # Told each inference's time and whether it met the budget (an MCAP recorder, hil/mcap_log.py).
         self.inference_hook: Callable[[int, bool], None] | None = None
         self.guarded = False
@@ -306,6 +307,8 @@ class NavNode:
         if result.inference_ns is not None:
             self.inferences += 1
             self.latency_ns.record(result.inference_ns)
+            if result.inference_cpu_ns is not None and self._process is not None:
+                self.inference_cpu_ns.record(result.inference_cpu_ns)
             if self.inference_hook is not None:
                 self.inference_hook(result.inference_ns, in_budget)
             if not in_budget:
@@ -361,7 +364,8 @@ class NavNode:
                 "decision_process": {"busy_slots": self.busy_slots, "failure": self._process.failure,
                                      "priority": self._process.priority, "pid": self._process.pid,
                                      "warm_up_ms": self.config.warm_up_ms,
-                                     "response_us": _percentiles_us(self.response_ns)}}),
+                                     "response_us": _percentiles_us(self.response_ns),
+                                     "inference_on_cpu_us": _percentiles_us(self.inference_cpu_ns)}}),
             "guard": None if not self.guarded else {
                 "steps": self.guard_steps, "replaced": self.guard_replaced, "choices": dict(self.guard_choices),
                 "warnings": self.guard_warnings, "backoffs": self.guard_backoffs,

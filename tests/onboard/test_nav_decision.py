@@ -67,6 +67,9 @@ def test_a_process_decision_drives_from_the_next_cycle_with_the_inline_twist() -
         assert (summary["decisions"], summary["inferences"], summary["fallbacks"]) == (2, 2, 0)
         assert summary["decision"] == "process" and summary["decision_process"]["failure"] is None
         assert 0.0 < summary["decision_process"]["response_us"]["max"] < ANSWER_WAIT_S * 1e6
+        # the decision thread's CPU time within the timed observation + forward pass: never more than it
+        on_cpu, wall = summary["decision_process"]["inference_on_cpu_us"], summary["latency_us"]
+        assert 0.0 < on_cpu["max"] <= wall["max"] + 1.0  # the same span, read from two clocks a few ns apart
     finally:
         node.close()
 
