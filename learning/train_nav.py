@@ -9,12 +9,13 @@ The training budget is a session on a 2-core machine, not the seed's 1e6 steps (
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import datetime as dt
 import hashlib
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -41,6 +42,10 @@ PolicyFn = Callable[[npt.NDArray[np.float32]], npt.NDArray[np.float64]]  # obser
 BatchFactory = Callable[[NavEnvConfig, int, int | None, VehicleSpec | None], NavBatch]
 EVAL_LAYOUTS = ("A", "B", "C", "D")
 EVAL_SEED = 20_261_215  # evaluation episodes are drawn from their own stream, apart from training's
+VALIDATION_SEED = 20_261_216  # checkpoint selection's episodes: apart from both, so Table 3 stays held out
+# A validation's score: success % less this many times collision % (the goal's two bars, >= 95 % success and
+# <= 0.5 % collisions, put one collision at ten failures).
+VALIDATION_COLLISION_WEIGHT = 10.0
 
 
 @dataclass(frozen=True)
@@ -54,6 +59,10 @@ class TrainConfig:
     eval_episodes: int = 100  # per layout, at the end
     eval_max_steps: int | None = None  # the end-of-training episodes' length (None: the seed's 500; a test's knob)
     max_wall_s: float | None = 1140.0  # stop collecting here if the steps take longer (the card says where)
+    # Every this many transitions the deterministic policy runs `validation_episodes` per layout from
+    # VALIDATION_SEED; the best-scoring one is what ships (None: the last one ships).
+    validate_every: int | None = None
+    validation_episodes: int = 25
     sac: SacConfig = field(default_factory=lambda: SacConfig(warmup_steps=5_000, updates_per_step=0.25))
     env: NavEnvConfig = field(default_factory=NavEnvConfig)
 
@@ -64,7 +73,7 @@ class TrainConfig:
 # hybrid, and a 25 min collection budget (the guard in the loop costs ~2 ms a step). With the guard in the
 # loop the burn-in and slower actor did better than without them (decision 68); on nav-env/2 without the
 # guard a burn-in alone did worse.
-RESIDUAL_TRAIN = TrainConfig(variant="residual", max_wall_s=1500.0, sac=SacConfig(
+RESIDUAL_TRAIN = TrainConfig(variant="residual", max_wall_s=1500.0, validate_every=40_000, sac=SacConfig(
     warmup_steps=2_000, updates_per_step=0.25, zero_mean_init=True, residual_log_std=-1.0,
     critic_burn_in_updates=8_000, lr_pi=1e-4))
 
@@ -101,8 +110,16 @@ class CurvePoint:
 
 
 @dataclass
+class Validation:
+    steps: int
+    rows: list[EvalRow]  # layouts A-D, `validation_episodes` each, from VALIDATION_SEED
+    score: float  # validation_score(rows)
+    wall_s: float  # what it took (not counted against the collection's wall cap)
+
+
+@dataclass
 class TrainResult:
-    agent: Sac
+    agent: Sac  # with the shipped actor: the best validation's where validations ran, else the last
     config: TrainConfig
     curve: list[CurvePoint]
     wall_s: float
@@ -110,6 +127,14 @@ class TrainResult:
     updates: int
     steps: int  # transitions collected: cfg.steps unless max_wall_s cut the run short
     guard_replaced: int = 0  # residual variant: vehicle-steps where the predictive guard replaced the proposal
+    validations: list[Validation] = field(default_factory=list)
+    selected_steps: int | None = None  # the validation whose actor ships (None: no validation, the last ships)
+
+
+def validation_score(rows: Sequence[EvalRow]) -> float:
+    """Mean success % less VALIDATION_COLLISION_WEIGHT times mean collision %, over the layouts."""
+    return float(np.mean([r.success_pct for r in rows])
+                 - VALIDATION_COLLISION_WEIGHT * np.mean([r.collision_pct for r in rows]))
 
 
 def train(cfg: TrainConfig, checkpoint_dir: Path | None = None, progress: bool = True,
@@ -128,8 +153,13 @@ def train(cfg: TrainConfig, checkpoint_dir: Path | None = None, progress: bool =
     recent: deque[EpisodeMetrics] = deque(maxlen=100)
     curve: list[CurvePoint] = []
     episodes, credit, steps, next_log = 0, 0.0, 0, cfg.log_every
+    validations: list[Validation] = []
+    best: tuple[float, int, dict[str, torch.Tensor]] | None = None  # score, steps, actor weights
+    validation_s = 0.0
+    next_validation = cfg.validate_every
     bar = tqdm(total=cfg.steps, disable=not progress, unit="step", desc=f"SAC {cfg.variant}", mininterval=2.0)
-    while steps < cfg.steps and (cfg.max_wall_s is None or time.perf_counter() - start < cfg.max_wall_s):
+    while steps < cfg.steps and (cfg.max_wall_s is None
+                                 or time.perf_counter() - start - validation_s < cfg.max_wall_s):
         if steps < cfg.sac.warmup_steps:
             action = explore.uniform(-1, 1, (cfg.num_envs, act_dim)).astype(np.float32)
         else:
@@ -157,10 +187,29 @@ def train(cfg: TrainConfig, checkpoint_dir: Path | None = None, progress: bool =
             next_log += cfg.log_every
         if checkpoint_dir is not None and steps % cfg.checkpoint_every < cfg.num_envs:
             agent.save(checkpoint_dir / "checkpoint.pt", {"steps": steps, "episodes": episodes})
+        if next_validation is not None and steps >= next_validation:
+            v = validate(agent, cfg, steps)
+            validations.append(v)
+            validation_s += v.wall_s
+            next_validation += cfg.validate_every or 0
+            bar.write(f"validation at {steps} steps: score {v.score:.1f} ("
+                      + ", ".join(f"{r.layout} {r.success_pct:.0f}/{r.collision_pct:.0f}" for r in v.rows) + ")")
+            if best is None or v.score > best[0]:  # ties: the earlier, less trained one stays
+                best = (v.score, steps, copy.deepcopy(agent.actor.state_dict()))
     bar.close()
+    if best is not None:
+        agent.actor.load_state_dict(best[2])
     guard = getattr(batch, "guard", None)  # ResidualBatch's PredictiveGuard (None: no guard, or not the hybrid)
     return TrainResult(agent, cfg, curve, time.perf_counter() - start, episodes, agent.updates, steps,
-                       guard.evasions if guard is not None else 0)
+                       guard.evasions if guard is not None else 0, validations, None if best is None else best[1])
+
+
+def validate(agent: Sac, cfg: TrainConfig, steps: int) -> Validation:
+    """The agent's mean action on the validation episodes (`cfg.validation_episodes` per layout A-D)."""
+    t0 = time.perf_counter()
+    rows = evaluation_table(agent_policy(agent), cfg.variant, cfg.validation_episodes, cfg.eval_max_steps,
+                            seed=VALIDATION_SEED)
+    return Validation(steps, rows, validation_score(rows), time.perf_counter() - t0)
 
 
 def _curve_point(steps: int, wall_s: float, recent: deque[EpisodeMetrics], alpha: float) -> CurvePoint:
@@ -234,12 +283,12 @@ def summarise(layout: str, ms: list[EpisodeMetrics]) -> EvalRow:
 
 
 def evaluation_table(policy: PolicyFn, variant: Variant, episodes: int = 100,
-                     max_steps: int | None = None) -> list[EvalRow]:
+                     max_steps: int | None = None, seed: int = EVAL_SEED) -> list[EvalRow]:
     """Layouts A-D at the seed's maximum density; `max_steps` shortens the episodes (None: the seed's 500)."""
     configs = [evaluation_config(layout, variant) for layout in EVAL_LAYOUTS]
     if max_steps is not None:
         configs = [replace(c, max_steps=max_steps) for c in configs]
-    return [evaluate(policy, c, episodes)[0] for c in configs]
+    return [evaluate(policy, c, episodes, seed)[0] for c in configs]
 
 
 def format_table(rows: list[EvalRow]) -> str:
@@ -283,6 +332,12 @@ def plot_curve(result: TrainResult, path: Path) -> Path:
     ax1.grid(alpha=0.3)
     ax2.plot(steps, [100 * p.success_rate for p in result.curve], label="success")
     ax2.plot(steps, [100 * p.collision_rate for p in result.curve], label="collision")
+    if result.validations:
+        v_steps = [v.steps for v in result.validations]
+        ax2.plot(v_steps, [np.mean([r.success_pct for r in v.rows]) for v in result.validations], "o",
+                 label="validation success (mean action)")
+        if result.selected_steps is not None:
+            ax2.axvline(result.selected_steps, color="grey", ls="--", lw=1, label="shipped")
     ax2.set_ylabel("% of the last 100 episodes")
     ax2.set_xlabel("environment steps")
     ax2.legend()
@@ -316,7 +371,7 @@ Local planner between route nodes (issue 5, after seed 002): the actor of `onboa
 - SAC: {", ".join(f"{k} {v}" for k, v in dataclasses.asdict(cfg.sac).items())}
 - Learning curve: `{figure.as_posix()}`
 - Trained {dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")}
-
+{_selection_text(result)}
 ## Evaluation
 
 Deterministic policy (the mean action), {cfg.eval_episodes} episodes per layout at the seed's maximum density (5
@@ -348,12 +403,30 @@ training's vehicle-steps. The same hybrid with the residual held at zero (follow
     return path
 
 
+def _selection_text(result: TrainResult) -> str:
+    """The card's account of which actor ships (empty without validations)."""
+    if not result.validations:
+        return ""
+    cfg = result.config
+    lines = [f"- Shipped: the actor at {result.selected_steps} steps, the best of {len(result.validations)} "
+             f"validations (every {cfg.validate_every} steps: the mean action, {cfg.validation_episodes} episodes "
+             f"per layout A-D from seed {VALIDATION_SEED}, not the evaluation's; score success % - "
+             f"{VALIDATION_COLLISION_WEIGHT:g} x collision %, means over the layouts):", "",
+             "| steps | score | " + " | ".join(f"{r.layout} success / collision %" for r in result.validations[0].rows)
+             + " |", "| ---: | ---: | " + " | ".join("---:" for _ in result.validations[0].rows) + " |"]
+    lines += [f"| {v.steps} | {v.score:.1f} | " + " | ".join(f"{r.success_pct:.0f} / {r.collision_pct:.0f}"
+                                                              for r in v.rows) + " |" for v in result.validations]
+    return "\n".join(lines) + "\n"
+
+
 def run(cfg: TrainConfig, weights: Path, figure: Path, command: str, checkpoint_dir: Path | None,
         progress: bool = True) -> tuple[TrainResult, list[EvalRow], Path]:
     torch.set_num_threads(1)  # the shared 2-core machine: one core per training run
     result = train(cfg, checkpoint_dir, progress)
     meta: dict[str, str | int | float] = {"env_version": ENV_VERSION, "steps": result.steps, "seed": cfg.seed,
                                           "wall_s": round(result.wall_s, 1), "command": command}
+    if result.selected_steps is not None:
+        meta["selected_steps"] = result.selected_steps
     if cfg.variant == "residual":
         meta["nav_guard_sha256"] = guard_digest()
     save_policy(weights, result.agent.actor, action_limits(cfg.variant, NavBatch(cfg.env, 1).vehicle.limits), meta)

@@ -293,8 +293,11 @@ def _train_nav(args: argparse.Namespace) -> int:
         from tools.benchmarks_md import write_section
 
         capped = " (stopped by the wall cap)" if result.steps < cfg.steps else ""
+        policy = ("the hybrid as onboard (route follower + this residual's mean + the predictive guard + the stop "
+                  "layer; the guard was in the training loop too)" if cfg.variant == "residual"
+                  else "deterministic policy (the mean action)")
         body = (f"Command: `.venv/bin/{command}` ({result.steps} steps{capped}, {result.updates} updates, wall "
-                f"{result.wall_s:.0f} s); deterministic policy, 100 episodes per layout at 5 pedestrians and 3 peer "
+                f"{result.wall_s:.0f} s); {policy}, 100 episodes per layout at 5 pedestrians and 3 peer "
                 f"AGVs, from `{card}`:\n\n{train_nav.format_table(rows)}\n")
         print(f"updated {write_section(f'nav-sac-{cfg.variant}', f'SAC navigation, {cfg.variant} (fast env)', body)}")
     print(f"wrote {out}, {card}, {figure}; {result.steps} steps, {result.updates} updates, wall {result.wall_s:.0f} s")

@@ -5,18 +5,29 @@ guard in its loop and records which guard it was."""
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import astuple, replace
 from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
+import pytest
 import torch
 
 from learning import eval_nav
 from learning.follower_controller import ResidualBatch
 from learning.nav_env import evaluation_config
 from learning.sac import SacConfig
-from learning.train_nav import TrainConfig, evaluate, guard_digest, load_train_config, run, zero_residual
+from learning.train_nav import (
+    EvalRow,
+    TrainConfig,
+    evaluate,
+    guard_digest,
+    load_train_config,
+    run,
+    validate,
+    validation_score,
+    zero_residual,
+)
 from onboard.nav_guard import NavGuard
 from onboard.nav_policy import SLOT_BASE_TWIST, SLOT_GOAL_BEARING
 
@@ -66,3 +77,36 @@ def test_short_residual_training_runs_the_guard_in_its_loop(tmp_path: Path) -> N
     assert f"nav_guard.py sha256 {guard_digest()}" in text and "residual held at zero" in text
     payload = torch.load(weights, weights_only=True)  # the loader wants the shipped width (256); this is 32
     assert payload["variant"] == "residual" and payload["meta"]["nav_guard_sha256"] == guard_digest()
+
+
+def test_validation_picks_the_actor_that_ships(tmp_path: Path) -> None:
+    torch.set_num_threads(1)
+    base = load_train_config(None, variant="residual")
+    assert base.validate_every is not None  # the shipped residual is chosen by validation
+    sac = SacConfig(batch_size=32, hidden=32, warmup_steps=100, updates_per_step=0.5, zero_mean_init=True,
+                    residual_log_std=-1.0)
+    cfg = TrainConfig(variant="residual", steps=600, num_envs=4, seed=2, log_every=200, checkpoint_every=600,
+                      eval_episodes=2, eval_max_steps=60, max_wall_s=None, validate_every=200, validation_episodes=3,
+                      sac=sac, env=base.env)
+    weights = tmp_path / "nav_sac_residual.pt"
+    result, _, card = run(cfg, weights, tmp_path / "curve.png", "agv train nav --variant residual", None,
+                          progress=False)
+    assert [v.steps for v in result.validations] == [200, 400, 600]
+    scores = [v.score for v in result.validations]
+    best = result.validations[scores.index(max(scores))]  # the first of equal scores
+    assert result.selected_steps == best.steps
+    assert best.score == validation_score(best.rows)
+    # the actor that ships is that validation's: run again on the same episodes, it gives the same rows
+    np.testing.assert_equal([astuple(r) for r in validate(result.agent, cfg, 0).rows],  # NaN path: no success
+                            [astuple(r) for r in best.rows])
+    # which is not the last actor here (the scores tie; the first stays): the reload is what made them equal
+    last = result.validations[-1]
+    assert last is not best and [r.mean_return for r in last.rows] != [r.mean_return for r in best.rows]
+    assert f"the actor at {best.steps} steps, the best of 3 validations" in card.read_text(encoding="utf-8")
+    assert torch.load(weights, weights_only=True)["meta"]["selected_steps"] == best.steps
+
+
+def test_the_validation_score_counts_a_collision_as_ten_failures() -> None:
+    rows = [EvalRow(layout, 100, success, collision, 100.0 - success - collision, 0.0, 0.0, 0.0, 0.0)
+            for layout, success, collision in (("A", 96.0, 1.0), ("B", 100.0, 0.0))]
+    assert validation_score(rows) == pytest.approx(98.0 - 10.0 * 0.5)
