@@ -8,6 +8,7 @@ import os
 import struct
 import time
 from pathlib import Path
+from typing import Any
 
 import can
 import pytest
@@ -123,19 +124,23 @@ def test_stalls_are_told_apart_by_cause() -> None:
     scheduler = RealtimeScheduler(RATE_GROUPS, spin_us=200, task_time="now")
     junk: list[object] = []
     runs = [0]
+    started_us: dict[str, int] = {}  # when each of the three runs began, on the scheduler's clock
 
     def busy(seconds: float) -> None:
         start = time.perf_counter()
         while time.perf_counter() - start < seconds:
             pass
 
-    def task(_now_us: int) -> None:
+    def task(now_us: int) -> None:
         runs[0] += 1
         if runs[0] == 10:
+            started_us["blocked"] = now_us
             time.sleep(0.0235)  # blocked 23.5 ms (a wake-up's runqueue wait on a loaded machine stays well below half)
         elif runs[0] == 20:
+            started_us["computing"] = now_us
             busy(0.0085)
         elif runs[0] == 30:
+            started_us["collecting"] = now_us
             junk.extend([[i] for i in range(400_000)])  # containers the collector must walk
             start = time.perf_counter()
             while time.perf_counter() - start < 0.010:  # 10 ms of full collections
@@ -143,14 +148,20 @@ def test_stalls_are_told_apart_by_cause() -> None:
     scheduler.add("wheel_loop", "test", task)
     scheduler.run(duration_s=0.4)
     stalls = scheduler.summary()["stalls"]
-    by_run = {round(st["t_s"] / 0.005): st for st in stalls["largest"] if st["kind"] == "overrun"}
-    blocked, computing, collecting = sorted(by_run.values(), key=lambda st: st["t_s"])[:3]
+    overruns = [st for st in stalls["largest"] if st["kind"] == "overrun"]
+
+    def overrun_of(run: str) -> dict[str, Any]:
+        """The overrun of that run (released at most a period before it began); other overruns come from this
+        machine's other work, as a test runs at normal priority."""
+        return next(st for st in overruns if -1_000 < started_us[run] - st["t_s"] * 1e6 < 5_000)  # t_s: to the ms
+
+    blocked, computing, collecting = overrun_of("blocked"), overrun_of("computing"), overrun_of("collecting")
     assert blocked["cause"] == "unexplained" and collecting["cause"] == "gc", stalls
     # The busy loop ran, or was runnable while the machine's other work ran (a test runs at normal priority).
     assert computing["cause"] in ("compute", "runqueue") and computing["gc_ms"] < 1.0, stalls
     # (not all of it: on a VM the hypervisor's steal counts neither as running nor as waiting)
     assert computing["running_ms"] + computing["runqueue_wait_ms"] >= 0.5 * (computing["excess_ms"] + 2.5), stalls
-    gc_stall = next(st for st in by_run.values() if st["cause"] == "gc")
+    gc_stall = collecting
     assert gc_stall["gc_ms"] >= 0.5 * gc_stall["excess_ms"] and stalls["gc_pauses"]["gen2"]["count"] >= 1
     assert stalls["by_cause"]["gc"] >= 1 and stalls["by_cause"]["unexplained"] >= 1
     # The release after a long run starts late behind it: a backlog, not a wake-up of its own (other late
