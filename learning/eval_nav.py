@@ -370,7 +370,8 @@ def format_section(rows: Sequence[MethodRow], methods: Sequence[Method], latency
         "tracking with constant-velocity prediction, time-to-collision slow / stop / sidestep, the warning field, "
         "a progress watchdog; the stop layer on top), holonomic (decision 64). Follower + guard: the same with "
         "the residual held at zero. Environment: "
-        f"`{ENV_VERSION}` (pedestrians react to the vehicles as the plant's crowd does, decision 64).",
+        f"`{ENV_VERSION}` (pedestrians react to the vehicles as the plant's crowd does, decision 64: to the "
+        "vehicle under test where it will be, to the patrolling peers where they are, decision 72).",
         "",
         format_table(rows, methods),
         "",
