@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 
 from interfaces.vda5050 import Error, ErrorLevel, ErrorReference, EStop
-from onboard.watchdogs import ESCALATE_AFTER_S, WATCHDOGS, Health, Observed, Reaction, Watchdog
+from onboard.watchdogs import ESCALATE_AFTER_S, WATCHDOGS, WHEEL_LOOP_PERIOD_US, Health, Observed, Reaction, Watchdog
 
 __all__ = ["Health", "Mode", "Reaction", "Supervisor"]
 
@@ -59,8 +59,10 @@ class Supervisor:
         self._observed: Observed | None = None
         self._position_resets = 0
         # histories behind the ages and streaks of `Observed`
-        self._navigation: tuple[int, int] | None = None  # (cycles, when they last changed)
+        self._navigation: tuple[int, int] | None = None  # (cycles, when they last changed, own clock)
         self._motion: tuple[int, int] | None = None
+        self._own_clock_us = 0  # advances at most a wheel-loop period per update (Observed)
+        self._last_update_us: int | None = None
         self._estimation = (0, 0)  # (cycles, rejected innovations) as last seen
         self._innovation_streak = 0
         self._awaiting: tuple[tuple[str, int], int] | None = None  # (order key, since)
@@ -115,10 +117,14 @@ class Supervisor:
         return mode
 
     def _observe(self, now_us: int, h: Health) -> Observed:
+        if self._last_update_us is not None:
+            self._own_clock_us += min(now_us - self._last_update_us, WHEEL_LOOP_PERIOD_US)
+        self._last_update_us = now_us
+        own = self._own_clock_us
         if self._navigation is None or self._navigation[0] != h.navigation_cycles:
-            self._navigation = (h.navigation_cycles, now_us)
+            self._navigation = (h.navigation_cycles, own)
         if self._motion is None or self._motion[0] != h.motion_cycles:
-            self._motion = (h.motion_cycles, now_us)
+            self._motion = (h.motion_cycles, own)
         cycles, rejected = self._estimation
         if h.estimation_cycles != cycles:
             self._innovation_streak = self._innovation_streak + 1 if h.rejected_innovations > rejected else 0
@@ -128,7 +134,7 @@ class Supervisor:
             self._awaiting = None
         elif self._awaiting is None or self._awaiting[0] != key:
             self._awaiting = (key, now_us)
-        return Observed(h, navigation_age_us=now_us - self._navigation[1], motion_age_us=now_us - self._motion[1],
+        return Observed(h, navigation_age_us=own - self._navigation[1], motion_age_us=own - self._motion[1],
                         innovation_streak=self._innovation_streak,
                         awaiting_update_us=0 if self._awaiting is None else now_us - self._awaiting[1])
 

@@ -30,6 +30,7 @@ from onboard.sensor_frames import SCAN_STALE_PERIODS
 _US_PER_S = 1_000_000
 NAVIGATION_PERIOD_US = rates.RATES["navigation"].period_us
 MOTION_PERIOD_US = rates.RATES["motion"].period_us
+WHEEL_LOOP_PERIOD_US = rates.RATES["wheel_loop"].period_us  # the supervisor's cycle
 ESTIMATION_PERIOD_US = rates.RATES["estimation"].period_us
 
 # Command watchdogs: the layer below stops when the one above has not run for this many of its periods
@@ -98,6 +99,11 @@ class Observed:
     """Health plus what only a history shows: how long since a layer last ran, rejection streaks."""
 
     health: Health
+    # Since navigation / motion last completed a cycle, on the supervisor's own clock: each of its updates
+    # advances it by the time since the last one, but by one wheel-loop period at most. A stall of the
+    # thread that runs them all (the VM's, a long fleet-link run) then ages neither: the wheel loop stalled
+    # too, and the drives' SYNC watchdog covers that. A motion layer that stops while the wheel loop runs
+    # ages as before (the lesson of the PDO timeout, which counts SYNCs for the same reason).
     navigation_age_us: int = 0
     motion_age_us: int = 0
     innovation_streak: int = 0

@@ -292,6 +292,24 @@ def test_motion_layer_silent_quick_stops_the_drives_latched() -> None:
     assert rig.sup.request_resume() is None and rig.step() is Mode.AUTO
 
 
+def test_a_stall_of_the_whole_thread_is_not_taken_for_a_silent_motion_layer_or_navigation() -> None:
+    """The thread that runs the wheel loop, motion and navigation stops for 100 ms (this VM's host, a long
+    fleet-link run): the supervisor's clock advances one wheel-loop period across the gap, so neither
+    layer ages past its limit; the drives' SYNC watchdog is what answers such a stall."""
+    rig = Rig()
+    rig.run_s(0.2)
+    rig.now_us += 100_000  # no group ran meanwhile
+    rig.navigation_runs = rig.motion_runs = False  # the wheel loop runs first at the release after it
+    rig.step()
+    rig.navigation_runs = rig.motion_runs = True
+    rig.run_s(0.2)
+    assert rig.sup.reaction is Reaction.NONE and rig.sup.mode is Mode.AUTO and not rig.sup.errors()
+    # while the wheel loop keeps running, a silent motion layer still trips as before
+    rig.motion_runs = False
+    took_us = rig.run_until(lambda: rig.sup.mode is Mode.FAULT, 0.1)
+    assert took_us <= wd.MOTION_STALE_PERIODS * wd.MOTION_PERIOD_US + TICK_US
+
+
 def test_waiting_at_the_end_of_the_base_without_an_update_is_reported_with_the_order() -> None:
     rig = Rig()
     rig.run_s(wd.ORDER_UPDATE_TIMEOUT_S - 0.1, awaiting_update=("order-7", 2))
