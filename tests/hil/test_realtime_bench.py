@@ -114,7 +114,7 @@ def _check_run(tmp: Path, fleet_tasks: list[dict[str, object]], drove: bool = Tr
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("navigation", ["follower"])  # "policy": faults under load (closing note of 2026-12-15)
+@pytest.mark.parametrize("navigation", ["follower", "policy"])
 def test_plant_onboard_and_fleet_as_three_processes(tmp_path: Path, navigation: str) -> None:
     """The route follower drives, or ("policy") the hybrid deciding in its own process. A run that ends in a
     timeout fault is run once more, every check as strict: this VM's host stalls every process 20-70 ms every
