@@ -496,12 +496,15 @@ def hold_cpu_wakeup_latency(max_us: int | None, device: Path = CPU_DMA_LATENCY) 
         return "not requested"
     if max_us < 0:
         raise ValueError(f"CPU wake-up latency must be >= 0 us, got {max_us}")
+    fd: int | None = None
     try:
         fd = os.open(device, os.O_WRONLY)
+        os.write(fd, struct.pack("=i", max_us))  # the binary form: a 32-bit int in microseconds
     except OSError as exc:
+        if fd is not None:
+            os.close(fd)
         log.warning("CPU wake-up latency %d us refused (%s): the idle states stay as they are", max_us, exc)
         return f"not held ({device}: {exc.strerror})"
-    os.write(fd, struct.pack("=i", max_us))  # the binary form: a 32-bit int in microseconds
     _cpu_latency_requests.append(fd)
     return f"{max_us} us ({device} held)"
 

@@ -196,5 +196,8 @@ def test_the_cpu_wakeup_latency_request_is_written_and_held_or_its_refusal_repor
     os.close(realtime._cpu_latency_requests.pop())
     assert hold_cpu_wakeup_latency(None, device) == "not requested"
     assert hold_cpu_wakeup_latency(5, tmp_path / "absent").startswith("not held (")
+    open_before = len(realtime._cpu_latency_requests)
+    assert hold_cpu_wakeup_latency(5, Path("/dev/full")).startswith("not held (")  # the write fails (ENOSPC)
+    assert len(realtime._cpu_latency_requests) == open_before  # closed again, not held
     with pytest.raises(ValueError, match=">= 0"):
         hold_cpu_wakeup_latency(-1, device)
