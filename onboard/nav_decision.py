@@ -208,8 +208,8 @@ class DecisionMaker:
         except Exception as exc:  # any failure of the learned part leaves the vehicle to the follower
             exception = f"{type(exc).__name__}: {exc}"[:200]
         else:
+            inference_cpu_ns = time.thread_time_ns() - cpu_start_ns  # read inside the wall span: never longer
             inference_ns = self._clock_ns() - start_ns
-            inference_cpu_ns = time.thread_time_ns() - cpu_start_ns
             in_budget = inference_ns <= self._budget_ns
             if in_budget:
                 proposal = float(out[0]), float(out[1]), float(out[2])

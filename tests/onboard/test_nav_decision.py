@@ -69,7 +69,8 @@ def test_a_process_decision_drives_from_the_next_cycle_with_the_inline_twist() -
         assert 0.0 < summary["decision_process"]["response_us"]["max"] < ANSWER_WAIT_S * 1e6
         # the decision thread's CPU time within the timed observation + forward pass: never more than it
         on_cpu, wall = summary["decision_process"]["inference_on_cpu_us"], summary["latency_us"]
-        assert 0.0 < on_cpu["max"] <= wall["max"] + 1.0  # the same span, read from two clocks a few ns apart
+        # read inside the wall span; two clocks (NTP may slew the monotonic one by up to 500 ppm)
+        assert 0.0 < on_cpu["max"] <= wall["max"] * 1.001 + 1.0
     finally:
         node.close()
 
