@@ -117,14 +117,16 @@ def _check_run(tmp: Path, fleet_tasks: list[dict[str, object]], drove: bool = Tr
 @pytest.mark.parametrize("navigation", ["follower", "policy"])
 def test_plant_onboard_and_fleet_as_three_processes(tmp_path: Path, navigation: str) -> None:
     """The route follower drives, or ("policy") the hybrid deciding in its own process. A run that ends in a
-    timeout fault is run once more, every check as strict: this VM's host stalls every process 20-70 ms every
-    120 s (docs/realtime.md), and an 11 s run catches one about once in ten."""
+    fault that a stall of this VM explains is run once more, every check as strict: the host stalls every
+    process for 20-100 ms now and then (docs/realtime.md), and an 11 s run catches one about once in ten.
+    Explained: timeout faults only, or drive faults (their SYNC watchdog, 50 ms) with a stall of at least
+    STALL_EXPLAINS_DRIVE_FAULT_MS in the plant's or the onboard's record."""
     for attempt in range(2):
         run = tmp_path / f"attempt{attempt}"
         run.mkdir()
         tasks = _three_processes(run, navigation)
         agv = json.loads((run / "onboard.json").read_text())["agvs"]["agv1"]
-        if attempt == 0 and agv["mode"] == "FAULT" and all(e.endswith("Timeout") for e in agv["errors"]):
+        if attempt == 0 and agv["mode"] == "FAULT" and _a_stall_explains(run, agv["errors"]):
             continue
         _check_run(run, tasks)
         break
@@ -135,6 +137,20 @@ def test_plant_onboard_and_fleet_as_three_processes(tmp_path: Path, navigation: 
         assert nav["decision"] == "process" and process["failure"] is None, nav
         assert process["priority"] in ("SCHED_FIFO 9", "normal (SCHED_OTHER)"), nav
         assert nav["inferences"] > 20 and nav["exceptions"] == 0 and nav["guard"]["steps"] > 20, nav
+
+
+STALL_EXPLAINS_DRIVE_FAULT_MS = 40.0  # with the drives' 50 ms SYNC watchdog, the cycle around a stall
+
+
+def _a_stall_explains(run: Path, errors: list[str]) -> bool:
+    if all(e.endswith("Timeout") for e in errors):
+        return True
+    if not all(e.endswith("Timeout") or e == "driveFault" for e in errors):
+        return False
+    largest = [st["excess_ms"] for name in ("onboard", "plant")
+               for st in json.loads((run / f"{name}.json").read_text())["timing"]["realtime_scheduler"]["stalls"]
+               ["largest"]]
+    return max(largest, default=0.0) >= STALL_EXPLAINS_DRIVE_FAULT_MS
 
 
 def _three_processes(tmp_path: Path, navigation: str) -> list[dict[str, object]]:
