@@ -265,7 +265,9 @@ class ResidualBatch(NavBatch):
         return hybrid_command(self, self.follower, self.guard, self._base, action_unit, self._ranges_m)
 
     def step(self, action_unit: FloatArray) -> StepResult:
-        res = self.step_twist(self.hybrid_twist(action_unit))
+        a = np.asarray(action_unit, dtype=np.float64).reshape(self.n, 3)
+        cost = self.config.k_residual * (a**2).sum(-1) if self.config.k_residual else None
+        res = self.step_twist(self.hybrid_twist(a), None if cost is None else -cost)
         self._keep_scan(res.obs)
         return res
 

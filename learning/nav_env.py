@@ -19,7 +19,9 @@ What it reproduces, and where each fact comes from:
   tracker per axis with the acceleration and jerk limits of interfaces/vehicle.py (what ruckig does
   onboard), integrated at `substeps` per 100 ms control step;
 - reward (seed): +100 at the goal, -100 on contact, 2.0 x progress, -0.1 (|v|^2 + w^2),
-  -0.05 (|dv| + |dw|) on the commanded twist; 500 steps at 10 Hz then a timeout (truncation);
+  -0.05 (|dv| + |dw|) on the commanded twist; 500 steps at 10 Hz then a timeout (truncation); two terms
+  of our own, off by default: a cost per step (`k_time`) and, for the hybrid's residual, a cost of its
+  squared unit action (`k_residual`, charged by `learning.follower_controller.ResidualBatch`; decision 76);
 - domain randomisation per episode (seed): scanner noise U(0.01, 0.05) m, 2..5 pedestrians, their
   speeds, 1..3 peer AGVs. `evaluation_config` fixes the seed's maximum density (5 pedestrians, 3 AGVs).
 
@@ -89,6 +91,11 @@ class NavEnvConfig:
     k_progress: float = 2.0
     k_energy: float = 0.1
     k_smooth: float = 0.05
+    # Not in the seed (default 0: nav-env/4's reward as it was). A cost per control step, so waiting is not
+    # free; and, for the residual variant, a cost of the squared unit residual (sum over its 3 axes), so the
+    # correction departs from the follower only where that pays (decision 76).
+    k_time: float = 0.0
+    k_residual: float = 0.0
 
     @property
     def dt_s(self) -> float:
@@ -394,10 +401,11 @@ class NavBatch:
         cmd = scale_action(np.asarray(action_unit, dtype=np.float64).reshape(self.n, self.act.act_dim), self.act)
         return self.step_twist(cmd)
 
-    def step_twist(self, cmd: FloatArray) -> StepResult:
+    def step_twist(self, cmd: FloatArray, reward_extra: FloatArray | None = None) -> StepResult:
         """Advance with commanded body twists (N, 3) (vx m/s, vy m/s, yaw rate rad/s): the entry point of a
         controller that is not a unit-action policy (DWA, the route follower). The twist is not clipped
-        to the variant's limits here beyond the vehicle's own."""
+        to the variant's limits here beyond the vehicle's own. `reward_extra` (N,) is added to this step's
+        reward (a subclass's own term, such as the residual's cost)."""
         cfg = self.config
         lim = self.vehicle.limits
         cmd = np.asarray(cmd, dtype=np.float64).reshape(self.n, 3)
@@ -426,7 +434,9 @@ class NavBatch:
         success = final & (d < cfg.goal_tolerance_m) & ~collided
         dv = np.abs(cmd - self.prev_cmd).sum(-1)
         effort = (cmd[:, 0:2] ** 2).sum(-1) + cmd[:, 2] ** 2
-        reward = cfg.k_progress * (self.prev_dist - d) - cfg.k_energy * effort - cfg.k_smooth * dv
+        reward = cfg.k_progress * (self.prev_dist - d) - cfg.k_energy * effort - cfg.k_smooth * dv - cfg.k_time
+        if reward_extra is not None:
+            reward = reward + np.asarray(reward_extra, dtype=np.float64)
         reward = reward + np.where(success, cfg.reward_goal, 0.0) + np.where(collided, cfg.reward_collision, 0.0)
         self.energy += effort
         self.smooth += dv

@@ -364,6 +364,7 @@ Local planner between route nodes (issue 5, after seed 002): the actor of `onboa
   (scanner noise U{cfg.env.scanner_noise_m} m, pedestrians {cfg.env.pedestrians[0]}..{cfg.env.pedestrians[1]},
   peer AGVs {cfg.env.peer_agvs[0]}..{cfg.env.peer_agvs[1]}), routes of {cfg.env.route_hops[0]}..{cfg.env.route_hops[1]}
   graph hops, {cfg.env.max_steps} steps at {cfg.env.control_hz:.0f} Hz, torch {torch.__version__}
+- Reward: {_reward_text(cfg.env)}
 - Steps: {result.steps} environment transitions (asked {cfg.steps}, wall cap {cfg.max_wall_s} s;
   {cfg.num_envs} environments), {result.updates} gradient updates, {result.episodes} training episodes
   (the seed trains 1e6 steps: docs/decisions.md)
@@ -401,6 +402,17 @@ training's vehicle-steps. The same hybrid with the residual held at zero (follow
 """
     path.write_text(body, encoding="utf-8")
     return path
+
+
+def _reward_text(env: NavEnvConfig) -> str:
+    """The reward's terms as trained: the seed's, and the time and residual costs where they are on."""
+    text = (f"+{env.reward_goal:g} at the goal, {env.reward_collision:g} on contact, {env.k_progress:g} x progress, "
+            f"-{env.k_energy:g} (|v|^2 + w^2), -{env.k_smooth:g} (|dv| + |dw|)")
+    if env.k_time:
+        text += f", -{env.k_time:g} per step"
+    if env.k_residual:
+        text += f", -{env.k_residual:g} |residual|^2 (unit action, summed over its axes)"
+    return text
 
 
 def _selection_text(result: TrainResult) -> str:

@@ -6,6 +6,8 @@ into, and its watchdog backs off when the route stays blocked."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from learning.follower_controller import (
@@ -103,6 +105,20 @@ def test_hybrid_with_a_zero_residual_is_the_follower() -> None:
         stops += int(ctrl.stopped.sum())
         obs = batch.step_twist(twist).obs
     assert stops > 0  # the crowd made the stop layer act at least once
+
+
+def test_the_residual_cost_is_its_squared_unit_action_and_nothing_else() -> None:
+    cfg = evaluation_config("A", "residual")
+    costed = replace(cfg, k_residual=0.4)
+    action = np.array([[0.5, -0.5, 0.0], [0.0, 0.0, 0.0], [1.0, 0.0, -1.0]])
+    plain, charged = ResidualBatch(cfg, 3, seed=2), ResidualBatch(costed, 3, seed=2)
+    plain.reset_all()
+    charged.reset_all()
+    for _ in range(5):
+        r_plain, r_charged = plain.step(action), charged.step(action)
+        # the same episodes step for step: the cost is in the reward only, not in the dynamics
+        np.testing.assert_array_equal(r_charged.obs, r_plain.obs)
+        np.testing.assert_allclose(r_charged.reward, r_plain.reward - 0.4 * np.array([0.5, 0.0, 2.0]), atol=1e-12)
 
 
 def _zero(obs: np.ndarray) -> np.ndarray:

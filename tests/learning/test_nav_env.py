@@ -5,6 +5,7 @@ pedestrians that keep clear of the vehicles."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -165,6 +166,17 @@ def test_progress_is_rewarded() -> None:
     res = batch.step(np.zeros((1, 3)))
     assert not res.terminated[0]
     assert res.reward[0] == pytest.approx(2.0 * (3.0 - 2.9), abs=1e-9)  # k_p (d_prev - d), standing still
+
+
+def test_the_time_term_charges_every_step_and_defaults_to_none() -> None:
+    assert NavEnvConfig().k_time == 0.0 and NavEnvConfig().k_residual == 0.0  # nav-env/4's reward as it was
+    timed = replace(EMPTY, k_time=0.3)
+    plain, charged = _placed(10.0, 12.9, 0.0), _placed(10.0, 12.9, 0.0, timed)
+    for _ in range(3):
+        r_plain = plain.step(np.zeros((1, 3))).reward[0]
+        r_charged = charged.step(np.zeros((1, 3))).reward[0]
+        assert r_charged == pytest.approx(r_plain - 0.3, abs=1e-12)  # standing still is no longer free
+    assert charged.ret[0] == pytest.approx(plain.ret[0] - 0.9, abs=1e-12)  # and the episode's return says so
 
 
 def _walker_toward_vehicle(strength_m_s2: float, vehicle_speed_m_s: float) -> float:
