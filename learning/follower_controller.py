@@ -266,8 +266,11 @@ class ResidualBatch(NavBatch):
 
     def step(self, action_unit: FloatArray) -> StepResult:
         a = np.asarray(action_unit, dtype=np.float64).reshape(self.n, 3)
-        cost = self.config.k_residual * (a**2).sum(-1) if self.config.k_residual else None
-        res = self.step_twist(self.hybrid_twist(a), None if cost is None else -cost)
+        twist = self.hybrid_twist(a)
+        cfg = self.config
+        costed = bool(cfg.k_residual or cfg.k_hold)  # decision 76's terms; none: nav-env/4's reward as it was
+        cost = cfg.k_residual * (a**2).sum(-1) + cfg.k_hold * self.follower.stopped if costed else None
+        res = self.step_twist(twist, None if cost is None else -cost)
         self._keep_scan(res.obs)
         return res
 

@@ -21,7 +21,8 @@ What it reproduces, and where each fact comes from:
 - reward (seed): +100 at the goal, -100 on contact, 2.0 x progress, -0.1 (|v|^2 + w^2),
   -0.05 (|dv| + |dw|) on the commanded twist; 500 steps at 10 Hz then a timeout (truncation); two terms
   of our own, off by default: a cost per step (`k_time`) and, for the hybrid's residual, a cost of its
-  squared unit action (`k_residual`, charged by `learning.follower_controller.ResidualBatch`; decision 76);
+  squared unit action (`k_residual`) and a cost per step the stop layer holds it (`k_hold`), both charged
+  by `learning.follower_controller.ResidualBatch` (decision 76);
 - domain randomisation per episode (seed): scanner noise U(0.01, 0.05) m, 2..5 pedestrians, their
   speeds, 1..3 peer AGVs. `evaluation_config` fixes the seed's maximum density (5 pedestrians, 3 AGVs).
 
@@ -96,6 +97,9 @@ class NavEnvConfig:
     # correction departs from the follower only where that pays (decision 76).
     k_time: float = 0.0
     k_residual: float = 0.0
+    # residual variant: a cost per step in which the stop layer holds the vehicle (the shield's
+    # intervention, as shielded RL charges a replaced action), so the residual learns not to steer into holds
+    k_hold: float = 0.0
 
     @property
     def dt_s(self) -> float:

@@ -412,6 +412,8 @@ def _reward_text(env: NavEnvConfig) -> str:
         text += f", -{env.k_time:g} per step"
     if env.k_residual:
         text += f", -{env.k_residual:g} |residual|^2 (unit action, summed over its axes)"
+    if env.k_hold:
+        text += f", -{env.k_hold:g} per step the stop layer holds the vehicle"
     return text
 
 

@@ -121,6 +121,20 @@ def test_the_residual_cost_is_its_squared_unit_action_and_nothing_else() -> None
         np.testing.assert_allclose(r_charged.reward, r_plain.reward - 0.4 * np.array([0.5, 0.0, 2.0]), atol=1e-12)
 
 
+def test_the_hold_cost_charges_the_steps_the_stop_layer_holds() -> None:
+    cfg = evaluation_config("A", "residual")
+    plain, charged = ResidualBatch(cfg, 50, seed=3), ResidualBatch(replace(cfg, k_hold=0.5), 50, seed=3)
+    plain.reset_all()
+    charged.reset_all()
+    held = 0
+    for _ in range(60):
+        r_plain, r_charged = plain.step(np.zeros((50, 3))), charged.step(np.zeros((50, 3)))
+        stopped = charged.follower.stopped
+        np.testing.assert_allclose(r_charged.reward, r_plain.reward - 0.5 * stopped, atol=1e-12)
+        held += int(stopped.sum())
+    assert held > 0  # the crowd made the stop layer hold some of them
+
+
 def _zero(obs: np.ndarray) -> np.ndarray:
     return np.zeros((len(obs), 3))
 
