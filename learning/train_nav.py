@@ -73,9 +73,11 @@ class TrainConfig:
 # hybrid, and a 25 min collection budget (the guard in the loop costs ~2 ms a step). With the guard in the
 # loop the burn-in and slower actor did better than without them (decision 68); on nav-env/2 without the
 # guard a burn-in alone did worse.
+# The reward's own terms (decision 76): a cost per step, so waiting behind the guard is not free, and a cost of
+# the squared residual, so it departs from the follower only where that pays.
 RESIDUAL_TRAIN = TrainConfig(variant="residual", max_wall_s=1500.0, validate_every=40_000, sac=SacConfig(
     warmup_steps=2_000, updates_per_step=0.25, zero_mean_init=True, residual_log_std=-1.0,
-    critic_burn_in_updates=8_000, lr_pi=1e-4))
+    critic_burn_in_updates=8_000, lr_pi=1e-4), env=NavEnvConfig(variant="residual", k_time=0.2, k_residual=0.6))
 
 
 def load_train_config(path: Path | None, **overrides: Any) -> TrainConfig:

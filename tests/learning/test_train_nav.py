@@ -75,6 +75,9 @@ def test_short_residual_training_runs_the_guard_in_its_loop(tmp_path: Path) -> N
     assert [r.layout for r in rows] == ["A", "B", "C", "D"] and all(r.episodes == 4 for r in rows)
     text = card.read_text(encoding="utf-8")
     assert f"nav_guard.py sha256 {guard_digest()}" in text and "residual held at zero" in text
+    # the reward as trained, decision 76's terms included (RESIDUAL_TRAIN's)
+    assert base.env.k_time > 0 and base.env.k_residual > 0
+    assert f"-{base.env.k_time:g} per step" in text and f"-{base.env.k_residual:g} |residual|^2" in text
     payload = torch.load(weights, weights_only=True)  # the loader wants the shipped width (256); this is 32
     assert payload["variant"] == "residual" and payload["meta"]["nav_guard_sha256"] == guard_digest()
 
