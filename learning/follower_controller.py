@@ -267,10 +267,8 @@ class ResidualBatch(NavBatch):
     def step(self, action_unit: FloatArray) -> StepResult:
         a = np.asarray(action_unit, dtype=np.float64).reshape(self.n, 3)
         twist = self.hybrid_twist(a)
-        cfg = self.config
-        costed = bool(cfg.k_residual or cfg.k_hold)  # decision 76's terms; none: nav-env/4's reward as it was
-        cost = cfg.k_residual * (a**2).sum(-1) + cfg.k_hold * self.follower.stopped if costed else None
-        res = self.step_twist(twist, None if cost is None else -cost)
+        cfg = self.config  # decision 76's terms (at 0, adding them leaves nav-env/4's reward bit for bit)
+        res = self.step_twist(twist, -(cfg.k_residual * (a**2).sum(-1) + cfg.k_hold * self.follower.stopped))
         self._keep_scan(res.obs)
         return res
 

@@ -378,7 +378,8 @@ Local planner between route nodes (issue 5, after seed 002): the actor of `onboa
 ## Evaluation
 
 Deterministic policy (the mean action), {cfg.eval_episodes} episodes per layout at the seed's maximum density (5
-pedestrians, 3 peer AGVs, scanner noise 0.02 m), episodes from seed {EVAL_SEED} (wall time {eval_wall_s:.0f} s):
+pedestrians, 3 peer AGVs, scanner noise 0.02 m), episodes from seed {EVAL_SEED} (wall time {eval_wall_s:.0f} s); the
+returns are the seed's reward, without the training's own terms:
 
 {format_table(rows)}
 
@@ -445,6 +446,9 @@ def run(cfg: TrainConfig, weights: Path, figure: Path, command: str, checkpoint_
         meta["selected_steps"] = result.selected_steps
     if cfg.variant == "residual":
         meta["nav_guard_sha256"] = guard_digest()
+    for term in ("k_time", "k_residual", "k_hold"):  # the reward's own terms (decision 76), where they are on
+        if getattr(cfg.env, term):
+            meta[f"reward_{term}"] = getattr(cfg.env, term)
     save_policy(weights, result.agent.actor, action_limits(cfg.variant, NavBatch(cfg.env, 1).vehicle.limits), meta)
     t0 = time.perf_counter()
     rows = evaluation_table(agent_policy(result.agent), cfg.variant, cfg.eval_episodes, cfg.eval_max_steps)

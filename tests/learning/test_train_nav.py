@@ -80,6 +80,7 @@ def test_short_residual_training_runs_the_guard_in_its_loop(tmp_path: Path) -> N
     assert f"-{base.env.k_time:g} per step" in text and f"-{base.env.k_residual:g} |residual|^2" in text
     payload = torch.load(weights, weights_only=True)  # the loader wants the shipped width (256); this is 32
     assert payload["variant"] == "residual" and payload["meta"]["nav_guard_sha256"] == guard_digest()
+    assert payload["meta"]["reward_k_time"] == base.env.k_time and "reward_k_hold" not in payload["meta"]
 
 
 def test_validation_picks_the_actor_that_ships(tmp_path: Path) -> None:
