@@ -13,7 +13,7 @@ Then the episodes the residual loses (a timeout where the zero residual succeeds
 held, and while held the median distance to the nearest person (centre to centre) and to the nearest scan
 return behind the vehicle (beams more than 150 degrees off its heading).
 
---write replaces the "nav-residual-diagnosis" section of BENCHMARKS.md.
+--write replaces the "nav-residual-diagnosis" section of BENCHMARKS.md (with --seed, a section of that seed's).
 """
 
 from __future__ import annotations
@@ -94,7 +94,8 @@ def _lost_line(layout: str, trained: Episodes, zero: Episodes) -> str:
     held = [trained.held_steps[i] / trained.metrics[i].steps for i in lost]
     person = [d for i in lost for d in trained.held_person_m[i]]
     behind = [d for i in lost for d in trained.held_behind_m[i] if np.isfinite(d)]
-    return (f"- {layout}: {len(lost)} episodes lost to the residual (timeouts where the zero residual succeeds); "
+    return (f"- {layout}: {len(lost)} episode{'s' if len(lost) > 1 else ''} lost to the residual (timeouts where "
+            "the zero residual succeeds); "
             f"held {100 * float(np.mean(held)):.0f} % of their steps; while held, the nearest person at median "
             f"{float(np.median(person)):.2f} m, the nearest return behind at median "
             f"{float(np.median(behind)) if behind else float('nan'):.2f} m.")
@@ -133,7 +134,10 @@ def main() -> int:
         "| layout | residual | success / collision / timeout % | mean abs(a) per step | held steps per episode "
         "| steps (successes) |", "| --- | --- | --- | ---: | ---: | ---: |", *rows, "", *lost, ""])
     if args.write:
-        print(f"updated {write_section('nav-residual-diagnosis', 'Navigation: what the trained residual does', body)}")
+        name, heading = "nav-residual-diagnosis", "Navigation: what the trained residual does"
+        if args.seed != EVAL_SEED:  # other episodes than Table 3's: a section of their own
+            name, heading = f"{name}-seed{args.seed}", f"{heading}, episodes from seed {args.seed}"
+        print(f"updated {write_section(name, heading, body)}")
     return 0
 
 

@@ -74,10 +74,11 @@ class TrainConfig:
 # loop the burn-in and slower actor did better than without them (decision 68); on nav-env/2 without the
 # guard a burn-in alone did worse.
 # The reward's own terms (decision 76): a cost per step, so waiting behind the guard is not free, and a cost of
-# the squared residual, so it departs from the follower only where that pays.
-RESIDUAL_TRAIN = TrainConfig(variant="residual", max_wall_s=1500.0, validate_every=40_000, sac=SacConfig(
-    warmup_steps=2_000, updates_per_step=0.25, zero_mean_init=True, residual_log_std=-1.0,
-    critic_burn_in_updates=8_000, lr_pi=1e-4), env=NavEnvConfig(variant="residual", k_time=0.2, k_residual=0.6))
+# the squared residual, so it departs from the follower only where that pays; 50 validation episodes per layout.
+RESIDUAL_TRAIN = TrainConfig(variant="residual", max_wall_s=1500.0, validate_every=40_000, validation_episodes=50,
+                             sac=SacConfig(warmup_steps=2_000, updates_per_step=0.25, zero_mean_init=True,
+                                           residual_log_std=-1.0, critic_burn_in_updates=8_000, lr_pi=1e-4),
+                             env=NavEnvConfig(variant="residual", k_time=0.2, k_residual=1.5))
 
 
 def load_train_config(path: Path | None, **overrides: Any) -> TrainConfig:
