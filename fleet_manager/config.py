@@ -8,6 +8,7 @@ from typing import Any
 
 import yaml
 
+from fleet_manager.auto_resume import AutoResumeConfig, auto_resume_config_from_fields
 from fleet_manager.dispatcher import DISPATCHERS
 from interfaces.config_loading import Fields, load_yaml_file
 
@@ -31,6 +32,7 @@ FLEET_FIELDS = {
     "hazard_separation_m",
     "deadlock_wait_s",
     "reroute_after_s",
+    "auto_resume",
 }
 STATION_FIELDS = {"node", "capacity", "swap_time_s"}
 DEFAULT_SWAP_TIME_S = 120.0  # seed 000's Table 4
@@ -74,6 +76,8 @@ class FleetConfig:
     hazard_separation_m: float | None = None
     deadlock_wait_s: float = 2.0  # a wait-for cycle of standing vehicles this old is a deadlock
     reroute_after_s: float = 5.0  # a vehicle held up this long by one that stands idle is routed around it
+    # Error recovery (decision 77): which FATAL errors the fleet resumes by itself; None: none, a person does.
+    auto_resume: AutoResumeConfig | None = None
 
 
 def fleet_config_from_fields(f: Fields) -> FleetConfig:
@@ -102,6 +106,7 @@ def fleet_config_from_fields(f: Fields) -> FleetConfig:
         hazard_separation_m=f.positive("hazard_separation_m") if f.has("hazard_separation_m") else None,
         deadlock_wait_s=f.positive("deadlock_wait_s", defaults.deadlock_wait_s),
         reroute_after_s=f.positive("reroute_after_s", defaults.reroute_after_s),
+        auto_resume=auto_resume_config_from_fields(f.mapping("auto_resume")) if f.has("auto_resume") else None,
     )
 
 

@@ -19,3 +19,12 @@ fleet:
   deadlock_wait_s: 2.0                 # standing vehicles waiting on each other this long: a deadlock
   reroute_after_s: 5.0                 # held up this long by an idle vehicle: routed around it
   # manufacturer_filter: acme          # only vehicles of this manufacturer
+  # auto_resume: {}                  # resume vehicles latched by communication faults (decision 77); or:
+  # auto_resume:
+  #   errors:                        # a FATAL error is resumed only if it matches one of these
+  #     - {type: pdoTimeout}
+  #     - {type: driveFault, description_contains: "EMCY 0x8A00"}   # a drive's SYNC watchdog
+  #   after_s: 1.0                   # FATAL this long before the first resume
+  #   retry_s: 2.0                   # a refused resume is asked again after this
+  #   give_up_after_s: 20.0          # then the order is given up (and the task requeued) as without it
+  #   max_per_hour: 10               # faults of one vehicle resumed in any hour

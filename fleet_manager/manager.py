@@ -14,6 +14,7 @@ import logging
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from fleet_manager.auto_resume import AutoResume, Verdict
 from fleet_manager.battery import BatteryPlanner, StationQueue
 from fleet_manager.config import FleetConfig, load_fleet_config
 from fleet_manager.dispatcher import DISPATCHERS
@@ -52,6 +53,7 @@ from interfaces.vda5050 import (
     Order,
     State,
     Topic,
+    actions,
     all_vehicles_key,
     decode,
     encode,
@@ -91,6 +93,9 @@ STAT_KEYS = (
     "hazard_routes_separated",  # hazardous tasks whose loaded leg keeps the separation from every other route
     "hazard_steps",  # fleet steps x hazardous carriers: the overlap ratio's denominator
     "hazard_overlaps",  # other vehicles whose last node lay within a carrier's separation, summed over them
+    "auto_resumes_sent",  # resume actions the error-recovery policy sent (decision 77)
+    "auto_resume_recoveries",  # faults it resumed: the vehicle healthy again, its order kept
+    "auto_resume_give_ups",  # faults it resumed in vain (the order then given up as without it)
 )
 
 _US_PER_S = 1_000_000
@@ -223,6 +228,8 @@ class FleetManager:
         self._stations = {st.node_id: StationQueue(st) for st in config.swap_stations}
         self._swaps: dict[str, _Swap] = {}  # vehicle -> its booking (in memory: a restart forgets the queue)
         self._battery_logged: set[str] = set()  # vehicles whose "no station" was logged
+        self.auto_resume = None if config.auto_resume is None else AutoResume(config.auto_resume)
+        self._resuming: set[str] = set()  # vehicles whose FATAL errors the policy is resuming: orders held
         self.stats: dict[str, int] = dict.fromkeys(STAT_KEYS, 0)
         self._header_ids: dict[str, HeaderIds] = {}
         self._outlets: dict[str, Outlet] = {}
@@ -271,12 +278,14 @@ class FleetManager:
         if view is None:
             raise ValueError(f"vehicle {serial_number!r} has never reported to this fleet manager")
         header_id = self._next_header_id(serial_number, Topic.INSTANT_ACTIONS)
-        action_id = f"operator-{action_type}-{header_id}"
-        message = build_instant_action(header_id, iso_timestamp(self.clock.utc()), view.manufacturer, serial_number,
-                                       action_type, action_id)
-        self._outlet(topic_key(view.manufacturer, serial_number, Topic.INSTANT_ACTIONS)).put(encode(message))
+        return self._send_instant_action(view, action_type, f"operator-{action_type}-{header_id}", header_id)
+
+    def _send_instant_action(self, view: VehicleView, action_type: str, action_id: str, header_id: int) -> str:
+        message = build_instant_action(header_id, iso_timestamp(self.clock.utc()), view.manufacturer,
+                                       view.serial_number, action_type, action_id)
+        self._outlet(topic_key(view.manufacturer, view.serial_number, Topic.INSTANT_ACTIONS)).put(encode(message))
         self.stats["instant_actions_sent"] += 1
-        log.info("instant action %s sent to vehicle %s", action_type, serial_number)
+        log.info("instant action %s (%s) sent to vehicle %s", action_type, action_id, view.serial_number)
         return action_id
 
     def set_broken(self, node_id: str, broken: bool, reason: str = "") -> None:
@@ -297,6 +306,7 @@ class FleetManager:
     def step(self) -> None:
         now_us = self.clock.now_us()
         self._receive(now_us)
+        self._auto_resume(now_us)
         for order in sorted(self._in_flight.values(), key=lambda o: o.seq):
             self._follow(order, now_us)
         for vehicle in sorted(self._swaps):
@@ -360,6 +370,35 @@ class FleetManager:
             state = self._decode(Topic.STATE, received)
             if isinstance(state, State) and not self.tracker.on_state(state, now_us):
                 self.stats["ignored_messages"] += 1
+
+    def _auto_resume(self, now_us: int) -> None:
+        """The error-recovery policy over every vehicle's last state: resumes sent where due, and the set of
+        vehicles whose orders are held meanwhile."""
+        policy = self.auto_resume
+        if policy is None:
+            return
+        before = dataclasses.replace(policy.stats)
+        for view in self.tracker.vehicles():
+            serial = view.serial_number
+            verdict, send = policy.update(serial, view.last_state, now_us)
+            if verdict is Verdict.RESUMING:
+                if serial not in self._resuming:
+                    log.warning("vehicle %s: FATAL %s; the fleet resumes it (auto_resume)", serial,
+                                ", ".join(sorted(e.error_type for e in view.last_state.errors)) if view.last_state
+                                else "")
+                self._resuming.add(serial)
+                if send and view.is_connected:
+                    header_id = self._next_header_id(serial, Topic.INSTANT_ACTIONS)
+                    self._send_instant_action(view, actions.RESUME, f"fleet-resume-{header_id}", header_id)
+            else:
+                if serial in self._resuming and verdict is Verdict.GIVE_UP:
+                    log.warning("vehicle %s: auto_resume gives up: %s", serial, policy.why_given_up(serial))
+                elif serial in self._resuming:
+                    log.info("vehicle %s: healthy again after auto_resume", serial)
+                self._resuming.discard(serial)
+        self.stats["auto_resumes_sent"] += policy.stats.sent - before.sent
+        self.stats["auto_resume_recoveries"] += policy.stats.recovered - before.recovered
+        self.stats["auto_resume_give_ups"] += policy.stats.given_up - before.given_up
 
     def _decode(self, topic: Topic, received: Received) -> State | Connection | None:
         try:
@@ -432,9 +471,10 @@ class FleetManager:
             return f"vehicle dropped it and now reports order {state.order_id!r}"
         if view.connection_state in _LOST_LINK:
             return f"vehicle connection {view.connection_state}"
-        if view.has_fatal_error:
+        if view.has_fatal_error and order.vehicle not in self._resuming:
             types = ", ".join(sorted(e.error_type for e in state.errors if e.error_level == ErrorLevel.FATAL))
-            return f"vehicle FATAL error ({types})"
+            why = "" if self.auto_resume is None else self.auto_resume.why_given_up(order.vehicle)
+            return f"vehicle FATAL error ({types})" + (f"; {why}" if why else "")
         elapsed_us = now_us - order.started_us
         if order.active_us(now_us) > self.config.order_timeout_s * _US_PER_S:
             return f"order timeout ({self.config.order_timeout_s} s)"
@@ -1239,7 +1279,7 @@ class FleetManager:
         None while it still stands."""
         if acknowledged and not ours:
             return f"vehicle dropped it for order {state.order_id!r}"
-        if view.connection_state in _LOST_LINK or view.has_fatal_error:
+        if view.connection_state in _LOST_LINK or (view.has_fatal_error and view.serial_number not in self._resuming):
             return "vehicle lost"
         if now_us - started_us > limit_us:
             return "timeout"

@@ -11,6 +11,7 @@ import pytest
 import zenoh
 from test_fleet_fixtures import ManualClock, VehiclePeer, grid_layout, run_until
 
+from fleet_manager.auto_resume import AutoResumeConfig, ResumeRule
 from fleet_manager.manager import FleetConfig, FleetManager
 from fleet_manager.task_store import TaskRecord, TaskState, TaskStore
 from fleet_manager.vehicle_tracker import VehicleView
@@ -458,3 +459,51 @@ def test_a_hazardous_load_keeps_other_vehicles_out_of_its_separation_while_carri
     bench.run_until(manager, lambda: all(t.state is TaskState.DONE for t in manager.tasks()), each_step=check)
     assert seen_apart and not table.is_hazardous("agv1")  # the load is down: no separation any more
     assert manager.stats["reservation_overlaps"] == 0
+
+
+AUTO_RESUME = AutoResumeConfig((ResumeRule("pdoTimeout"),), after_s=1.0, retry_s=2.0, give_up_after_s=8.0)
+PDO_TIMEOUT = Error("pdoTimeout", "FATAL", "drive 1 (front_left): no TPDO1 for 4 SYNCs", None, [])
+
+
+def _resumes(peer: VehiclePeer) -> list[str]:
+    return [a.action_id for m in peer.instant_actions for a in m.actions if a.action_type == "resume"]
+
+
+def test_auto_resume_resumes_a_listed_fault_and_the_vehicle_finishes_its_order(bench: Bench) -> None:
+    """The vehicle keeps its order through FAULT; the fleet resumes it (after_s), the errors go, the task is
+    done by the same vehicle, not requeued."""
+    agv1 = bench.add_peer("agv1", "A1")
+    manager = bench.start_manager(FleetConfig(auto_resume=AUTO_RESUME))
+    bench.run_until(manager, lambda: _idle(manager, "agv1"))
+    manager.submit_task("B1", "B3")
+    bench.run_until(manager, lambda: _view(manager, "agv1").order_id == "T0001-0")
+    agv1.errors = [PDO_TIMEOUT]
+    faulted_us = bench.clock.now_us()
+    bench.run_until(manager, lambda: bool(_resumes(agv1)))
+    assert bench.clock.now_us() - faulted_us >= 1_000_000  # not before after_s
+    assert _task(manager, "T0001").state is TaskState.ASSIGNED and manager.stats["requeued"] == 0
+    agv1.errors = []  # the resume took: the cause had gone
+    agv1.auto_drive = True
+    bench.run_until(manager, lambda: _task(manager, "T0001").state is TaskState.DONE)
+    task = _task(manager, "T0001")
+    assert (task.vehicle, task.attempts) == ("agv1", 0)
+    assert _resumes(agv1) == ["fleet-resume-0"]
+    assert (manager.stats["auto_resumes_sent"], manager.stats["auto_resume_recoveries"],
+            manager.stats["auto_resume_give_ups"], manager.stats["requeued"]) == (1, 1, 0, 0)
+
+
+def test_auto_resume_gives_a_fault_up_that_stays_or_that_no_rule_lists(bench: Bench) -> None:
+    agv1 = bench.add_peer("agv1", "A1")
+    agv2 = bench.add_peer("agv2", "C3")
+    agv2.errors = [Error("driveFault", "FATAL", "drive 2 (front_right) EMCY 0x2310", None, [])]  # over-current
+    manager = bench.start_manager(FleetConfig(auto_resume=AUTO_RESUME))
+    bench.run_until(manager, lambda: _idle(manager, "agv1") and manager.tracker.get("agv2") is not None)
+    manager.submit_task("B1", "B3")
+    bench.run_until(manager, lambda: _view(manager, "agv1").order_id == "T0001-0")
+    agv1.errors = [PDO_TIMEOUT]  # the vehicle refuses every resume: the cause persists
+    bench.run_until(manager, lambda: manager.stats["requeued"] == 1, timeout_s=5.0)
+    task = _task(manager, "T0001")
+    assert task.last_error is not None and "still FATAL 8 s after the fault" in task.last_error
+    assert len(_resumes(agv1)) == 4  # at 1, 3, 5 and 7 s
+    assert manager.stats["auto_resume_give_ups"] == 1
+    assert _resumes(agv2) == []  # never resumed, however long it has been FATAL

@@ -175,3 +175,23 @@ def test_fault_scenario_shows_the_fault_and_the_reaction(fault: str, tmp_path: P
     assert report["fault"] == fault
     log_text = "\n".join(f"{e.t_s} {e.source} {e.agv} {e.event}: {e.detail}" for e in run.events)
     assert shows(run), f"{run.before} -> {run.after}\n{log_text}"
+
+
+def test_the_fleet_resumes_a_vehicle_faulted_by_a_can_burst_and_it_finishes_its_task(tmp_path: Path) -> None:
+    """can_loss_burst with the fleet's auto_resume (decision 77): the latched FAULT is resumed by the fleet,
+    not given up, and agv1 does its task on the first attempt."""
+    bench = SilBench(load_scenario(SCENARIOS_DIR / "can_loss_burst_auto_resume.yaml"), db_path=tmp_path / "f.sqlite")
+    try:
+        bench.run(until_s=36.0)
+        events = bench.log.ordered()
+        tasks = {t.task_id: t for t in bench.fleet.tasks()}
+        stats = dict(bench.fleet.stats)
+    finally:
+        bench.close()
+    modes = [(e.t_s, e.detail) for e in events if e.source == "onboard" and e.agv == "agv1" and e.event == "mode"]
+    fault_s = next(t for t, mode in modes if mode == "FAULT")
+    back_s = next(t for t, mode in modes if t > fault_s and mode == "AUTO")
+    assert 12.0 <= fault_s < 12.1 and fault_s + 1.0 <= back_s < fault_s + 2.0  # after_s 1 s, then the re-enable
+    assert any(e.event == "error+" and "pdoTimeout (FATAL)" in e.detail for e in events)
+    assert (tasks["T0001"].state, tasks["T0001"].vehicle, tasks["T0001"].attempts) == ("DONE", "agv1", 0)
+    assert (stats["auto_resumes_sent"], stats["auto_resume_recoveries"], stats["requeued"]) == (1, 1, 0)
