@@ -333,10 +333,15 @@ class Plant:
             x, y = ped.position_m
             pb.resetBasePositionAndOrientation(body, [x, y, z_m], [0.0, 0.0, 0.0, 1.0], physicsClientId=cid)
 
-    def step(self) -> None:
+    def step(self, release_us: int | None = None) -> None:
+        """One physics step of `dt_s`. In lockstep the plant's time is its step count; a real-time plant
+        gives each step's release instant, and the step ends one period after it. A real-time plant that
+        ran too late skips releases (hil/realtime.py): the world then stands still for them, but its clock
+        must stay on the wall's grid, as the firmware's does, or every encoder would extrapolate the wheel
+        angle over the lag and turn each wheel loop into a derivative of the speed (decision 77)."""
         dt = self.dt_s
         self.steps += 1
-        self.time_s = self.steps * dt
+        self.time_s = self.steps * dt if release_us is None else release_us / 1e6 + dt
         if self.crowd is not None and (self.steps - 1) % self._crowd_every_steps == 0:
             self._step_crowd(self.crowd)  # at 50 Hz, before the physics step, from the AGVs' last state
         for agv in self.agvs.values():

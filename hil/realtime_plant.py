@@ -147,7 +147,7 @@ class PlantServer:
             add("device_firmware", f"{v.serial}.firmware", v.firmware.step)
         for station in self.swap_stations:
             add("device_firmware", f"station.{station.node_id}", self._station_runner(station))
-        add("physics", "plant", lambda _t: self.plant.step())
+        add("physics", "plant", self.plant.step)  # told its release instant: skipped steps keep the clock
         if self.recorder is not None:
             add("physics", "mcap", self.recorder.truth_sampler([(v.serial, v.firmware.body) for v in self.vehicles]))
             add("fleet_manager", "mcap", self.recorder.poll)

@@ -158,6 +158,22 @@ def test_wheel_ports_carry_the_plant_time_and_integrated_angle(plant: Plant, spe
     assert agv.wheels[3].state_time_us == 102_000
 
 
+def test_a_real_time_plant_that_skips_steps_keeps_its_clock_on_the_release_grid(plant: Plant,
+                                                                               spec: VehicleSpec) -> None:
+    """Told its release instants, the plant's time follows them across skipped releases (the world stood
+    still meanwhile), so an encoder read at the firmware's tick extrapolates over at most one step. Counting
+    steps instead put the clock 154 ms behind after a 156 ms stall, and the wheel loop went unstable."""
+    agv = plant.add_agv("agv1", spec, 2.0, 3.0, 0.0)
+    _drive(agv, [2.0] * 4)
+    for k in range(10):
+        plant.step(k * 2_000)  # releases at 0, 2, ... 18 ms: as the step count gives
+    assert plant.time_s == pytest.approx(0.020) and agv.wheels[0].state_time_us == 20_000
+    plant.step(174_000)  # 77 releases skipped (a stalled process)
+    port = agv.wheels[0]
+    assert plant.steps == 11 and port.state_time_us == 176_000 and plant.time_s == pytest.approx(0.176)
+    assert port.angle_at(177_000) - port.angle_rad == pytest.approx(port.speed_rad_s * 1e-3)  # 1 ms, not 155
+
+
 def _push(plant: Plant, agv: AgvBody, force_n: tuple[float, float]) -> None:
     centre = [agv.x_m, agv.y_m, agv.spec.chassis.height_m / 2]
     pb.applyExternalForce(agv.body_id, -1, [force_n[0], force_n[1], 0.0], centre, pb.WORLD_FRAME,
