@@ -97,6 +97,16 @@ class EkfParams:
     # Slip that never ends means the prediction, not the wheels, has gone wrong: the velocity
     # uncertainty is then widened to the disagreement and the odometry trusted again.
     slip_max_s: float = 10.0  # on oil the MX-1 was seen to slip for 3 s at a stretch
+    # A slip also ends when the vehicle is seen at rest: every wheel standing (within an encoder count per
+    # wheel-loop period, ~6 mm/s at the rim) and the accelerometer quiet for slip_hold_s. A slide on
+    # standing wheels decelerates at about mu g (5.9 m/s^2 on this floor), so wheels at zero and no
+    # deceleration mean a standing chassis, and what still disagrees is the estimate's velocity: the
+    # velocity uncertainty is widened to the disagreement, as after slip_max_s (the inertial navigation's
+    # zero-velocity update). Without it a quick stop's skid left the estimate a few cm/s off the standing
+    # wheels and the odometry out for slip_max_s, and the position was lost (decision 77).
+    rest_speed_m_s: float = 0.01
+    rest_yaw_rate_rad_s: float = 0.03
+    rest_accel_m_s2: float = 0.5
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -190,6 +200,8 @@ class PlanarEkf:
         self.slip_events = 0  # onsets of slip
         self.slip_time_s = 0.0  # time spent slipping, at the estimation rate
         self.slip_resets = 0
+        self.rest_resets = 0  # slips ended by the vehicle seen at rest (rest_* parameters)
+        self._rest_since_s: float | None = None  # since when the wheels stand and the accelerometer is quiet
         self._slip_since_s: float | None = None  # time since the present slip began (None: not slipping)
         self._slip_seen_s = 0.0  # when the odometry last disagreed
         # The body velocity integrated from the accelerometer alone, and (time, odometry velocity, that
@@ -235,6 +247,7 @@ class PlanarEkf:
         P[biases, biases] = bias_cov
         self._kf.P = P
         self._slip_since_s = None
+        self._rest_since_s = None
 
     def predict(self, dt_s: float, accel_body_m_s2: tuple[float, float] | None = None) -> None:
         """Propagate over dt_s; with the accelerometer's body-frame sample (m/s^2), the velocity follows it."""
@@ -323,6 +336,11 @@ class PlanarEkf:
         if odometry is not None:
             # H selects vx, vy and the yaw rate: S is a block of P, the innovation a slice of x.
             odometry_innovation = [odometry[0] - x[VX], odometry[1] - x[VY], odometry[2] - x[YAW_RATE]]
+            if kf.accel is not None and self._at_rest(odometry, kf.accel) and self._slip_since_s is not None:
+                for i, state in enumerate((VX, VY, YAW_RATE)):  # in place: P is kf.P
+                    P[state, state] += odometry_innovation[i] ** 2
+                self.rest_resets += 1
+                self._slip_since_s = None
             innovation = np.array(odometry_innovation)
             S = P[VX:YAW_RATE + 1, VX:YAW_RATE + 1] + self._r_odometry
             nis = float(innovation @ _solve(S, innovation))
@@ -334,6 +352,7 @@ class PlanarEkf:
                 # Without the accelerometer the wheels are the only measure of the velocity: nothing to
                 # check them against but the gate.
                 self._slip_since_s = None
+                self._rest_since_s = None
             R = self._r_odometry
             if self.slipping:
                 R = R * self.params.slip_variance_factor
@@ -363,6 +382,18 @@ class PlanarEkf:
                 else np.diag(np.concatenate([np.diag(n) for n in noises]))
             self._update_innovation(np.array(innovations).reshape(-1, 1), H, R_fused)
         return odometry_ok, gyro_ok
+
+    def _at_rest(self, odometry: tuple[float, float, float], accel: tuple[float, float]) -> bool:
+        """The wheels have stood and the accelerometer been quiet for slip_hold_s (the rest_* parameters)."""
+        p = self.params
+        if not (abs(odometry[0]) <= p.rest_speed_m_s and abs(odometry[1]) <= p.rest_speed_m_s
+                and abs(odometry[2]) <= p.rest_yaw_rate_rad_s
+                and accel[0] * accel[0] + accel[1] * accel[1] <= p.rest_accel_m_s2 * p.rest_accel_m_s2):
+            self._rest_since_s = None
+            return False
+        if self._rest_since_s is None:
+            self._rest_since_s = self._time_s
+        return self._time_s - self._rest_since_s >= p.slip_hold_s - 1e-9
 
     def _velocity_change_disagrees(self, vx_m_s: float, vy_m_s: float) -> bool:
         """The odometry's velocity changed over the slip window by more than the accelerometer says."""

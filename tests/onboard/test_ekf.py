@@ -293,6 +293,32 @@ def test_slow_creeping_slip_is_caught_by_the_differential_test() -> None:
     assert ekf.velocity_body[0] == pytest.approx(0.5, abs=0.01)
 
 
+def test_a_skid_on_standing_wheels_ends_when_the_vehicle_is_seen_at_rest() -> None:
+    """A quick stop's skid: the wheels stand at once while the chassis slides to rest at 5 m/s^2, and the
+    accelerometer's integral leaves the estimate 4 cm/s off. Standing wheels and a quiet accelerometer
+    end the slip after slip_hold_s (not slip_max_s), and the wheels pull the velocity to zero."""
+    ekf = PlanarEkf(PARAMS, vx_m_s=0.8)
+    slide = 16  # 0.16 s at -5 m/s^2: 0.8 m/s to 0
+    flags = drive_with_imu(ekf, slide, lambda k: (0.8 - 0.05 * k, 0.0, 0.0), lambda _k: (0.0, 0.0, 0.0),
+                           lambda _k: (-4.75, 0.0))  # 5 % short: the estimate ends at 0.04 m/s
+    assert all(flags[2:])  # the wheels stood while the chassis slid: slip, rightly
+    flags = drive_with_imu(ekf, 100, lambda _k: (0.0, 0.0, 0.0), lambda _k: (0.0, 0.0, 0.0), lambda _k: (0.0, 0.0))
+    ended = flags.index(False)
+    assert ended * DT_S <= PARAMS.slip_hold_s + 0.05 and not any(flags[ended:])
+    assert (ekf.rest_resets, ekf.slip_resets) == (1, 0)
+    assert abs(ekf.velocity_body[0]) < 0.002
+
+
+def test_wheels_that_spin_on_a_standing_chassis_are_not_taken_for_rest() -> None:
+    """The rest rule needs standing wheels: wheels spinning at a steady 0.3 m/s on oil while the chassis
+    stands (the accelerometer quiet) stay a slip until slip_max_s."""
+    ekf = PlanarEkf(PARAMS)
+    flags = drive_with_imu(ekf, round(2.0 / DT_S), lambda _k: (0.0, 0.0, 0.0), lambda k: (min(0.3, 0.03 * k), 0.0, 0.0),
+                           lambda _k: (0.0, 0.0))
+    assert all(flags[20:]) and ekf.rest_resets == 0
+    assert abs(ekf.velocity_body[0]) < 0.1  # the IMU carries the estimate, not the wheels' 0.3 m/s
+
+
 @pytest.mark.parametrize(("true_speed_m_s", "resets"), [(0.8, 0), (2.0, 1)])
 def test_a_velocity_the_accelerometer_missed_is_taken_in_the_end(true_speed_m_s: float, resets: int) -> None:
     """An accelerometer that reads zero while the vehicle really sped up (a failing sensor) must not hold
