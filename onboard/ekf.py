@@ -102,8 +102,9 @@ class EkfParams:
     # standing wheels decelerates at about mu g (5.9 m/s^2 on this floor), so wheels at zero and no
     # deceleration mean a standing chassis, and what still disagrees is the estimate's velocity: the
     # velocity uncertainty is widened to the disagreement, as after slip_max_s (the inertial navigation's
-    # zero-velocity update). Without it a quick stop's skid left the estimate a few cm/s off the standing
-    # wheels and the odometry out for slip_max_s, and the position was lost (decision 77).
+    # zero-velocity update); and no slip begins while the vehicle is seen at rest. Without it a quick
+    # stop's skid left the estimate a few cm/s off the standing wheels and the odometry out for slip_max_s,
+    # and the position was lost (decision 77).
     rest_speed_m_s: float = 0.01
     rest_yaw_rate_rad_s: float = 0.03
     rest_accel_m_s2: float = 0.5
@@ -336,15 +337,20 @@ class PlanarEkf:
         if odometry is not None:
             # H selects vx, vy and the yaw rate: S is a block of P, the innovation a slice of x.
             odometry_innovation = [odometry[0] - x[VX], odometry[1] - x[VY], odometry[2] - x[YAW_RATE]]
-            if kf.accel is not None and self._at_rest(odometry, kf.accel) and self._slip_since_s is not None:
-                for i, state in enumerate((VX, VY, YAW_RATE)):  # in place: P is kf.P
-                    P[state, state] += odometry_innovation[i] ** 2
-                self.rest_resets += 1
-                self._slip_since_s = None
             innovation = np.array(odometry_innovation)
             S = P[VX:YAW_RATE + 1, VX:YAW_RATE + 1] + self._r_odometry
             nis = float(innovation @ _solve(S, innovation))
-            if kf.accel is not None:
+            if kf.accel is not None and self._at_rest(odometry, kf.accel):
+                self._velocity_change_disagrees(odometry[0], odometry[1])  # its window goes on
+                if nis > self._slip_threshold or self._slip_since_s is not None:
+                    # Seen at rest, the wheels are right: what disagrees is the estimate (EkfParams.rest_*).
+                    for i, state in enumerate((VX, VY, YAW_RATE)):  # in place: P is kf.P
+                        P[state, state] += odometry_innovation[i] ** 2
+                    S = P[VX:YAW_RATE + 1, VX:YAW_RATE + 1] + self._r_odometry
+                    nis = float(innovation @ _solve(S, innovation))
+                    self.rest_resets += 1
+                self._slip_since_s = None
+            elif kf.accel is not None:
                 self._detect_slip(nis > self._slip_threshold
                                   or self._velocity_change_disagrees(odometry[0], odometry[1]),
                                   odometry_innovation)
