@@ -147,7 +147,7 @@ def _observer(endpoint: str, key: str, rt_priority: int, mcap: Path | None = Non
 def processes(duration_s: float, rt_priority: int, spin_us: int | None, out: Path,
               mcap_dir: Path | None = None, weights: str | None = None,
               nav_decision: str = "process", nav_warm_up_ms: float = 2.0,
-              cpu_wakeup_latency_us: int | None = 0) -> dict[str, Any]:
+              cpu_wakeup_latency_us: int | None = 0, auto_resume: bool = False) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     scenario = out / "scenario.yaml"
     tasks = []
@@ -161,9 +161,12 @@ def processes(duration_s: float, rt_priority: int, spin_us: int | None, out: Pat
     can = f"agv_tcp:127.0.0.1:{_free_port()}"
     fleet_cfg = out / "fleet.yaml"
     (out / "fleet.sqlite").unlink(missing_ok=True)  # a reused --out folder: the fleet manager starts with no tasks
+    # auto_resume: the fleet resumes a vehicle latched by a communication fault (decision 77): a VM stall
+    # that faults the vehicle then costs its seconds, not the rest of the run.
     fleet_cfg.write_text(json.dumps({"daemon": {
         "layout_path": str(LAYOUTS_DIR / "small_warehouse.yaml"), "db_path": str(out / "fleet.sqlite"),
-        "listen": [fleet_ep], "connect": [], "rate_hz": 10.0}}))
+        "listen": [fleet_ep], "connect": [], "rate_hz": 10.0},
+        **({"fleet": {"auto_resume": {}}} if auto_resume else {})}))
     rt = ["--rt-priority", str(rt_priority)] + ([] if spin_us is None else ["--spin-us", str(spin_us)])
     if cpu_wakeup_latency_us is not None:
         rt += ["--cpu-wakeup-latency-us", str(cpu_wakeup_latency_us)]
@@ -215,6 +218,34 @@ def processes(duration_s: float, rt_priority: int, spin_us: int | None, out: Pat
             "tasks_known": len({t.get("task_id") for t in fleet_tasks})}
 
 
+def _faults_line(agv: dict[str, Any], duration_s: float, auto_resume: bool) -> str:
+    """The run's faults as the supervisor saw them: each latched trip, and whether the fleet's resume ended it."""
+    events = agv.get("supervisor_events", [])
+    trips = [(t, name) for t, name, how in events if how in ("trip", "escalate")]
+    resumes = [t for t, _, how in events if how == "resume"]
+    modes = agv.get("mode_time_s", {})
+    policy = "auto_resume on: the fleet resumes communication faults" if auto_resume else "auto_resume off"
+    if not trips:
+        return f"Faults: none ({policy})."
+    first = ", ".join(f"{name} at {t:.1f} s" for t, name in trips[:8]) + (" ..." if len(trips) > 8 else "")
+    return (f"Faults: {len(trips)} watchdog trips ({first}); {len(resumes)} cleared by a resume ({policy}); time in "
+            f"FAULT {modes.get('FAULT', 0.0):.1f} s and re-enabling (BOOT) {modes.get('BOOT', 0.0):.1f} s of "
+            f"{duration_s:g} s, AUTO {modes.get('AUTO', 0.0):.1f} s, IDLE {modes.get('IDLE', 0.0):.1f} s.")
+
+
+def _fleet_link_line(phases: dict[str, Any]) -> str:
+    """The fleet link's runs by phase (onboard/timing.PhaseTimer), and where its slowest run went."""
+    parts = [f"{name} p99 {v['p99_us']:.0f} / max {v['max_us']:.0f}" for name, v in phases.items()
+             if name != "slowest_run"]
+    line = "Fleet link by phase (us): " + "; ".join(parts) + "."
+    slow = phases.get("slowest_run")
+    if slow:
+        where = ", ".join(f"{name} {v['wall_us'] / 1e3:.2f} ms (CPU {v['cpu_us'] / 1e3:.2f})"
+                          for name, v in slow["phases"].items())
+        line += f" Its slowest run, {slow['total_us'] / 1e3:.2f} ms at {slow['at_s']:.1f} s: {where}."
+    return line
+
+
 def _pacing_thread(prio: int, seconds: float, result: list[list[dict[str, Any]]]) -> None:
     policy = set_realtime_priority(prio)  # this thread only
     rows = pacing(seconds, (0, 200, 500))
@@ -242,6 +273,8 @@ def main() -> int:
     parser.add_argument("--cpu-wakeup-latency-us", type=int, default=0, metavar="US",
                         help="plant and onboard hold /dev/cpu_dma_latency at US (default 0, as cyclictest: no CPU "
                         "halts while they run; -1: leave the idle states alone)")
+    parser.add_argument("--no-auto-resume", action="store_true", help="the fleet leaves a faulted vehicle faulted "
+                        "(default: it resumes communication faults, fleet_manager/auto_resume.py, decision 77)")
     parser.add_argument("--mcap-dir", type=Path, help="record plant.mcap, onboard.mcap and observer.mcap here "
                         "(then: agv profile DIR/*.mcap; docs/profiling.md)")
     args = parser.parse_args()
@@ -259,7 +292,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="agv-rt-") as tmp:
         r = processes(args.duration_s, args.rt_priority, args.spin_us, args.out or Path(tmp), args.mcap_dir,
                       args.navigation_weights, args.nav_decision, args.nav_warm_up_ms,
-                      None if args.cpu_wakeup_latency_us < 0 else args.cpu_wakeup_latency_us)
+                      None if args.cpu_wakeup_latency_us < 0 else args.cpu_wakeup_latency_us,
+                      auto_resume=not args.no_auto_resume)
     load_after = os.getloadavg()
     wheel, ws = r["wheel"], r["wheel_sched"]
     p = wheel["period_wall_clock"]
@@ -295,6 +329,10 @@ def main() -> int:
         f"Wheel loop: {wheel['count']} runs, {wheel['overruns']} overruns of the 2.5 ms deadline "
         f"({overrun_pct:.3f} %, goal < 0.1 %), {p['late']} late periods, {ws['skipped_releases']} skipped releases.",
     ]
+    lines += ["", _faults_line(agv, args.duration_s, not args.no_auto_resume)]
+    phases = r["onboard"]["timing"].get("fleet_link_phases")
+    if phases:
+        lines.append(_fleet_link_line(phases))
     nav = agv.get("navigation_policy")
     if isinstance(nav, dict) and nav.get("inferences"):
         nl = nav["latency_us"]

@@ -150,7 +150,8 @@ class OnboardProcess:
             "warm_up_ms": self.warm_up_ms, "can_frames_flushed_at_start": self.frames_flushed,
             "deadline_overruns": agv["deadline_overruns"],
             "agvs": {self.agv_id: agv},
-            "timing": {"onboard_rate_groups": {self.agv_id: c.timing_summary()}, "realtime_scheduler": sched},
+            "timing": {"onboard_rate_groups": {self.agv_id: c.timing_summary()}, "realtime_scheduler": sched,
+                       "fleet_link_phases": c.fleet_link_phases.summary()},
             "wall_clock_fields": ["*"],  # everything here is measured on the wall clock
         }
 

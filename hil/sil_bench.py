@@ -41,6 +41,7 @@ from interfaces import rates
 from interfaces.transport import Transport
 from interfaces.vda5050 import Order, Topic, encode, topic_key
 from interfaces.zenoh_transport import free_loopback_endpoint, open_session
+from onboard.supervisor import Mode
 from onboard.vehicle_computer import OnboardComputer, OnboardConfig
 
 CROWD_SEED_TAG = 0xC0D  # mixed into the scenario seed for the pedestrians' stream
@@ -469,10 +470,22 @@ def onboard_fields(c: OnboardComputer) -> dict[str, Any]:
                          "refused_by_map_check": c.markers.unknown + c.markers.implausible},
         "estimator": {"rejected_odometry": c.ekf.rejected_odometry, "rejected_gyro": c.ekf.rejected_gyro,
                       "slip_events": c.ekf.slip_events, "slip_time_s": round(c.ekf.slip_time_s, 2),
-                      "slip_resets": c.ekf.slip_resets},
+                      "slip_resets": c.ekf.slip_resets, "rest_resets": c.ekf.rest_resets},
+        # Where the run's time went by vehicle mode, and the supervisor's trips, clears and resumes (the
+        # first 200): a real-time run shows each fault and how it ended (decision 77).
+        "mode_time_s": mode_time_s(c.supervisor.transitions, c.clock.now_us()),
+        "supervisor_events": [[round(t_us / 1e6, 3), name, how] for t_us, name, how in c.supervisor.events[:200]],
         # Only with the learned planner: a follower run's summary is as before.
         **({} if c.nav_node is None else {"navigation_policy": c.nav_node.summary()}),
     }
+
+
+def mode_time_s(transitions: list[tuple[int, Mode]], now_us: int) -> dict[str, float]:
+    """Seconds spent in each supervisor mode, from its first transition to `now_us`."""
+    out: dict[str, float] = {}
+    for (t_us, mode), end_us in zip(transitions, [t for t, _ in transitions[1:]] + [now_us], strict=True):
+        out[str(mode)] = round(out.get(str(mode), 0.0) + max(0, end_us - t_us) / 1e6, 3)
+    return out
 
 
 def _has_subscriber(publisher: zenoh.Publisher) -> bool:

@@ -133,6 +133,52 @@ class PeriodStats:
         }
 
 
+class PhaseTimer:
+    """Where one group's runs spend their time: the wall time of each named phase (a histogram each) and
+    the slowest run's phases on the wall and the thread's CPU clock, which tells a long run's own work
+    (CPU) from time the thread was not running. `begin`, then `mark(phase)` at each phase's end, then
+    `end()`; a phase not marked in a run is not recorded for it."""
+
+    def __init__(self, phases: tuple[str, ...]) -> None:
+        self.phases = phases
+        self.wall_ns = {name: LogHistogram() for name in phases}
+        self._marks: list[tuple[str, int, int]] = []
+        self._t0 = self._c0 = 0
+        self.slowest_ns = -1
+        self.slowest: dict[str, tuple[int, int]] = {}  # phase -> (wall ns, CPU ns) of the slowest run
+        self.slowest_at_us: int | None = None
+
+    def begin(self) -> None:
+        self._marks.clear()
+        self._t0, self._c0 = time.perf_counter_ns(), time.thread_time_ns()
+
+    def mark(self, phase: str) -> None:
+        self._marks.append((phase, time.perf_counter_ns(), time.thread_time_ns()))
+
+    def end(self, now_us: int) -> None:
+        t, c = self._t0, self._c0
+        spans = []
+        for phase, t1, c1 in self._marks:
+            spans.append((phase, t1 - t, c1 - c))
+            self.wall_ns[phase].record(t1 - t)
+            t, c = t1, c1
+        total = t - self._t0
+        if total > self.slowest_ns:
+            self.slowest_ns = total
+            self.slowest = {phase: (wall, cpu) for phase, wall, cpu in spans}
+            self.slowest_at_us = now_us
+
+    def summary(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            name: {"count": h.count, "p50_us": _us(h.percentile(50)), "p99_us": _us(h.percentile(99)),
+                   "max_us": _us(h.max)} for name, h in self.wall_ns.items() if h.count}
+        if self.slowest_at_us is not None:
+            out["slowest_run"] = {"at_s": round(self.slowest_at_us / 1e6, 3), "total_us": _us(self.slowest_ns),
+                                  "phases": {name: {"wall_us": _us(wall), "cpu_us": _us(cpu)}
+                                             for name, (wall, cpu) in self.slowest.items()}}
+        return out
+
+
 class GroupTimer:
     def __init__(self, group: RateGroup) -> None:
         self.group = group

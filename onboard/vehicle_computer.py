@@ -63,7 +63,7 @@ from onboard.route_follower import FollowerParams, RouteFollower, Waypoint
 from onboard.sensor_frames import SensorFrames
 from onboard.static_map import StaticMap
 from onboard.supervisor import Health, Mode, Reaction, Supervisor
-from onboard.timing import GroupTimer, rate_group_information
+from onboard.timing import GroupTimer, PhaseTimer, rate_group_information
 from onboard.watchdogs import localization_score
 
 ONBOARD_GROUPS = tuple(g for g in rates.RATE_GROUPS if g.owner == "onboard")
@@ -78,6 +78,7 @@ SCAN_CHANGES_ABOVE_M_S = 0.05  # a healthy scanner's scans change above this spe
 # Wheel velocity loop, torque in Nm per rad/s of error. The plant's wheel sees ~0.22 kg m^2 (its own
 # inertia plus a quarter of the chassis through the rollers), so kp = 6 closes the loop near 27 rad/s,
 # well inside the 200 Hz SYNC rate with its one cycle of delay; feed-forward covers viscous friction.
+FLEET_LINK_PHASES = ("receive", "orders_and_actions", "state_due", "state_build", "state_send", "visualization")
 WHEEL_PID_GAINS = PidGains(kp=6.0, ki=60.0, kd=0.0, feedforward_gain=0.05, output_limit=20.0)
 
 
@@ -156,6 +157,8 @@ class OnboardComputer:
         self._marker_errors: list[Error] = []
         self.link = FleetLink(transport, clock, config.manufacturer, config.serial_number)
         self.timers = {g.name: GroupTimer(g) for g in ONBOARD_GROUPS}
+        # The fleet link's runs by phase: its real-time maxima (6-23 ms) were not explained by its total.
+        self.fleet_link_phases = PhaseTimer(FLEET_LINK_PHASES)
         self._tasks: dict[str, Callable[[int], None]] = {
             "wheel_loop": self.wheel_loop, "estimation": self.estimation, "navigation": self.navigation,
             "motion": self.motion, "fleet_link": self.fleet_link,
@@ -414,10 +417,13 @@ class OnboardComputer:
 
     def fleet_link(self, now_us: int) -> None:
         """VDA 5050 in (orders, instant actions) and out (state on events and at least every second)."""
+        phases = self.fleet_link_phases
+        phases.begin()
         if not self._online:
             self.link.go_online(build_factsheet(self.spec, self.link.header(Topic.FACTSHEET)))
             self._online = True
         inbound = self.link.receive()
+        phases.mark("receive")
         x, y, yaw = self.ekf.x_m, self.ekf.y_m, self.ekf.yaw_rad
         if inbound.orders or inbound.instant_actions:
             self._link_errors = []  # a one-off warning holds until the master control sends again
@@ -436,7 +442,9 @@ class OnboardComputer:
                 self.nav.orders_rejected += 1
         for message in inbound.instant_actions:
             self._instant_actions(message, now_us)
-        self._publish(now_us)
+        phases.mark("orders_and_actions")
+        self._publish(now_us, phases)
+        phases.end(now_us)
 
     def _record_route(self, order: Order) -> None:
         """Keep `accepted_routes` as the routes driven: a new orderId starts a route; an update of the current
@@ -508,7 +516,7 @@ class OnboardComputer:
         return [*self.executor.order_errors, *self._link_errors, *self.supervisor.errors(),
                 *self._marker_errors]
 
-    def _publish(self, now_us: int) -> None:
+    def _publish(self, now_us: int, phases: PhaseTimer) -> None:
         errors = self.errors()
         due = (
             self._last_state_us is None
@@ -518,8 +526,12 @@ class OnboardComputer:
             or len(errors) != self._published_errors
             or self._state_requested
         )
+        phases.mark("state_due")
         if due:
-            self.link.send(self.build_state(errors))
+            state = self.build_state(errors)
+            phases.mark("state_build")
+            self.link.send(state)
+            phases.mark("state_send")
             self._last_state_us = now_us
             self._published_events = self.executor.events
             self._published_mode = self.supervisor.mode
@@ -532,6 +544,7 @@ class OnboardComputer:
             self.link.send(Visualization(*self.link.header(Topic.VISUALIZATION), agv_position=self._position(),
                                          velocity=self._velocity()))
             self._visualization_slot = slot
+            phases.mark("visualization")
 
     def _position(self) -> AgvPosition:
         std = self.ekf.position_std_m
@@ -582,7 +595,7 @@ class OnboardComputer:
             "rejectedGyro": e.rejected_gyro, "fusedMarkerFixes": e.fused_marker,
             "rejectedMarkerFixes": e.rejected_marker, "markerRecoveries": e.marker_recoveries,
             "slipping": e.slipping, "slipEvents": e.slip_events, "slipTimeS": round(e.slip_time_s, 2),
-            "slipResets": e.slip_resets,
+            "slipResets": e.slip_resets, "restResets": e.rest_resets,
         }
         description = (f"EKF: position std {refs['positionStdM']} m; gated out: odometry {e.rejected_odometry}, "
                        f"gyro {e.rejected_gyro}, floor codes {e.rejected_marker} ({e.fused_marker} fused); "

@@ -3,7 +3,9 @@
 
 from __future__ import annotations
 
+import itertools
 import json
+import math
 import os
 import signal
 import socket
@@ -79,11 +81,12 @@ def _stop(p: subprocess.Popen[bytes]) -> int:
     return p.wait(timeout=15)
 
 
-def _fleet_config(tmp: Path, listen: list[str], connect: list[str]) -> Path:
+def _fleet_config(tmp: Path, listen: list[str], connect: list[str], auto_resume: bool = False) -> Path:
     path = tmp / "fleet.yaml"
     path.write_text(json.dumps({"daemon": {
         "layout_path": str(LAYOUTS_DIR / "small_warehouse.yaml"), "db_path": str(tmp / "fleet.sqlite"),
-        "listen": listen, "connect": connect, "rate_hz": 10.0}}), encoding="utf-8")
+        "listen": listen, "connect": connect, "rate_hz": 10.0},
+        **({"fleet": {"auto_resume": {}}} if auto_resume else {})}), encoding="utf-8")
     return path
 
 
@@ -172,6 +175,76 @@ def _three_processes(tmp_path: Path, navigation: str) -> list[dict[str, object]]
         assert _stop(plant) == 0
         assert _stop(fleet) == 0
     return tasks
+
+
+STALL_AFTER_LAUNCH_S = 8.0  # the onboard process is up and the vehicle on its way by then
+STALL_S = 0.15
+STALLED_RUN_S = 18.0
+
+
+@pytest.mark.slow
+def test_a_stalled_plant_faults_the_vehicle_the_fleet_resumes_it_and_it_drives_on(tmp_path: Path) -> None:
+    """The plant process stopped for 150 ms (SIGSTOP: the VM stalls of docs/realtime.md, on demand): the
+    drives miss their SYNCs and fault, the master misses their PDOs; the fleet's auto_resume (decision 77)
+    resumes the vehicle and it drives on, its wheel loop stable: the physics clock stayed on the release
+    grid across the skipped steps (before, it fell 154 ms behind and the wheels oscillated at full torque),
+    and the EKF ends the quick stop's skid once the vehicle stands. A VM stall of its own may fault the
+    vehicle again: each trip must be resumed the same way. One too late in the run to see its resume gets
+    the run once more."""
+    for attempt in range(2):
+        run = tmp_path / f"attempt{attempt}"
+        run.mkdir()
+        _stalled_plant_run(run)
+        agv = json.loads((run / "onboard.json").read_text())["agvs"]["agv1"]
+        trips = [t for t, name, how in agv["supervisor_events"] if how == "trip" and name == "drive"]
+        if attempt == 0 and trips and trips[-1] > STALLED_RUN_S - 3.0:
+            continue
+        break
+    events = agv["supervisor_events"]
+    plant = json.loads((run / "plant.json").read_text())
+    logs = "\n".join(f"--- {p.name}\n{p.read_text()[-1500:]}" for p in sorted(run.glob("*.log")))
+    assert trips, (events, logs)
+    resumed = [t for t, name, how in events if how == "resume" and name == "drive"]
+    for trip in trips:  # the fleet's after_s, then the next state shows it healthy
+        assert any(1.0 <= t - trip < 3.0 for t in resumed), (trip, events)
+    assert agv["mode"] in ("AUTO", "IDLE"), (agv["errors"], events)
+    assert not [e for e in agv["errors"] if e.startswith("localization")], (agv["errors"], events)
+    # The quick stop's skid (~0.5 s) and the restart, not an oscillation (23 s before the physics clock's
+    # fix) nor a skid the EKF never ends (10 s, slip_max_s, before the rest rule).
+    assert agv["estimator"]["slip_time_s"] < 2.0 * len(trips), agv["estimator"]
+    # The stall in the plant's own record (its clock), and the metres driven from 3 s after it.
+    stall = plant["timing"]["realtime_scheduler"]["stalls"]["largest"][0]
+    assert stall["excess_ms"] > 0.8 * STALL_S * 1e3, stall
+    skipped = plant["timing"]["realtime_scheduler"]["groups"]["physics"]["skipped_releases"]
+    assert skipped > 50, skipped  # past the catch-up limit: the case the physics clock must survive
+    after = [(x, y) for t, x, y, _ in plant["trajectories"]["agv1"] if t >= stall["t_s"] + 3.0]
+    drove_m = sum(math.dist(a, b) for a, b in itertools.pairwise(after))
+    assert drove_m > 2.0, (drove_m, events)
+
+
+def _stalled_plant_run(tmp_path: Path) -> None:
+    """One run with the plant process stopped for STALL_S while the vehicle drives."""
+    scenario = tmp_path / "scenario.yaml"
+    scenario.write_text(SCENARIO)
+    fleet_ep = free_loopback_endpoint()
+    can = f"agv_tcp:127.0.0.1:{_free_port()}"
+    with _processes() as procs:
+        procs.append(fleet := _agv("fleet", "serve", "--config",
+                                   str(_fleet_config(tmp_path, [fleet_ep], [], auto_resume=True)),
+                                   log=tmp_path / "fleet.log"))
+        procs.append(plant := _agv("plant", "serve", "--scenario", str(scenario), "--can", can, "--fleet", fleet_ep,
+                                   *RT, "--summary", str(tmp_path / "plant.json"), log=tmp_path / "plant.log"))
+        onboard = _agv("onboard", "run", "--can", can, "--zenoh", fleet_ep, "--agv-id", "agv1", "--scenario",
+                       str(scenario), "--duration-s", str(STALLED_RUN_S), *RT,
+                       "--summary", str(tmp_path / "onboard.json"), log=tmp_path / "onboard.log")
+        procs.append(onboard)
+        time.sleep(STALL_AFTER_LAUNCH_S)
+        plant.send_signal(signal.SIGSTOP)
+        time.sleep(STALL_S)
+        plant.send_signal(signal.SIGCONT)
+        _watch_tasks(fleet_ep, onboard, tmp_path)
+        assert _stop(plant) == 0
+        assert _stop(fleet) == 0
 
 
 @pytest.mark.slow

@@ -12,7 +12,7 @@ import pytest
 
 from interfaces.rates import RATES, RateGroup
 from onboard import timing
-from onboard.timing import GroupTimer, LogHistogram, information_due
+from onboard.timing import GroupTimer, LogHistogram, PhaseTimer, information_due
 
 
 class FakePerfCounter:
@@ -185,3 +185,25 @@ def test_real_sleep_overruns_a_tiny_deadline() -> None:
     s = timer.summary()
     assert s["max_us"] >= 2_000.0 and s["count"] == 2 and s["deadline_us"] == 1.0
     assert s["p50_us"] <= s["p99_us"] <= s["max_us"]
+
+
+def test_phase_timer_splits_a_run_and_keeps_the_slowest_runs_phases() -> None:
+    timer = PhaseTimer(("a", "b", "c"))
+    for run, busy_b_s in enumerate((0.0, 0.004, 0.001)):
+        timer.begin()
+        timer.mark("a")
+        end = time.perf_counter() + busy_b_s
+        while time.perf_counter() < end:  # on the CPU: its thread time grows with its wall time
+            pass
+        timer.mark("b")
+        if run != 1:
+            timer.mark("c")  # the slowest run has no phase c
+        timer.end(now_us=1_000_000 * (run + 1))
+    summary = timer.summary()
+    assert (summary["a"]["count"], summary["b"]["count"], summary["c"]["count"]) == (3, 3, 2)
+    slowest = summary["slowest_run"]
+    assert slowest["at_s"] == 2.0 and set(slowest["phases"]) == {"a", "b"}
+    assert 4000 <= slowest["phases"]["b"]["wall_us"] <= slowest["total_us"]
+    # Busy, it ran on the CPU (how much of the 4 ms depends on who else wants the cores).
+    assert 0 < slowest["phases"]["b"]["cpu_us"] <= slowest["phases"]["b"]["wall_us"] + 100
+    assert summary["b"]["max_us"] >= 4000
