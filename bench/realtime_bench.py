@@ -329,13 +329,10 @@ def main() -> int:
         f"Wheel loop: {wheel['count']} runs, {wheel['overruns']} overruns of the 2.5 ms deadline "
         f"({overrun_pct:.3f} %, goal < 0.1 %), {p['late']} late periods, {ws['skipped_releases']} skipped releases.",
     ]
-    lines += ["", _faults_line(agv, args.duration_s, not args.no_auto_resume)]
-    phases = r["onboard"]["timing"].get("fleet_link_phases")
-    if phases:
-        lines.append(_fleet_link_line(phases))
     nav = agv.get("navigation_policy")
     if isinstance(nav, dict) and nav.get("inferences"):
         nl = nav["latency_us"]
+        inference_row = len(lines) - 3  # in the table, before the state latency's row
         lines[-3:-3] = [f"| policy inference, observation + forward pass (us), {nav['inferences']} calls, "
                         f"{Path(str(nav['weights'])).stem} | {nl['p50']:.0f} | {nl['p99']:.0f} | {nl['max']:.0f} | "
                         "p99 < 2000 |"]
@@ -348,8 +345,9 @@ def main() -> int:
             resp = dp["response_us"]
             cpu = dp.get("inference_on_cpu_us")
             if cpu:  # wall time less CPU time: what the preemptions by plant and wheel loop add
-                lines[-3:-3] = [f"| of which on the CPU (thread time; the rest preempted or woken late) | "
-                                f"{cpu['p50']:.0f} | {cpu['p99']:.0f} | {cpu['max']:.0f} | |"]
+                lines[inference_row + 1:inference_row + 1] = [
+                    f"| of which on the CPU (thread time; the rest preempted or woken late) | "
+                    f"{cpu['p50']:.0f} | {cpu['p99']:.0f} | {cpu['max']:.0f} | |"]
             lines.append(f"Decisions in their own process (`--nav-decision process`, decision 67): response, request "
                          f"to result, p50 {resp['p50'] / 1e3:.2f} ms, p99 {resp['p99'] / 1e3:.2f} ms, max "
                          f"{resp['max'] / 1e3:.2f} ms; {dp['busy_slots']} slots found the previous decision still "
@@ -363,6 +361,11 @@ def main() -> int:
         lines.append("Policy inference: not in this run (the route follower drives; --navigation-weights NAME).")
     else:
         lines.append(f"Policy inference: the navigation node made no inference ({nav!r}).")
+    # After the navigation lines: those insert their table rows at a fixed distance from the end.
+    lines += ["", _faults_line(agv, args.duration_s, not args.no_auto_resume)]
+    phases = r["onboard"]["timing"].get("fleet_link_phases")
+    if phases:
+        lines.append(_fleet_link_line(phases))
     for name in ("onboard", "plant"):
         st = r[name]["timing"]["realtime_scheduler"].get("stalls")
         if st:

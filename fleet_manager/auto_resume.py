@@ -73,8 +73,8 @@ def auto_resume_config_from_fields(f: Fields) -> AutoResumeConfig:
     give_up_after_s = f.positive("give_up_after_s", defaults.give_up_after_s)
     if give_up_after_s <= after_s:
         raise f.error("give_up_after_s", f"more than after_s ({after_s:g} s)", give_up_after_s)
-    return AutoResumeConfig(tuple(rules) or defaults.rules, after_s, f.positive("retry_s", defaults.retry_s), give_up_after_s,
-                            f.integer("max_per_hour", defaults.max_per_hour, min_value=1))
+    return AutoResumeConfig(tuple(rules) or defaults.rules, after_s, f.positive("retry_s", defaults.retry_s),
+                            give_up_after_s, f.integer("max_per_hour", defaults.max_per_hour, min_value=1))
 
 
 class Verdict(Enum):
