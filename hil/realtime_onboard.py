@@ -40,7 +40,7 @@ from interfaces.transport import Transport
 from interfaces.vda5050 import Topic, topic_key
 from interfaces.vda5050 import messages as vda_messages
 from interfaces.vda5050.validation import validate
-from interfaces.zenoh_transport import ZenohTransport
+from interfaces.zenoh_transport import ZenohTransport, warm_up_large_puts
 from onboard.nav_node import DEFAULT_WARM_UP_MS
 from onboard.vehicle_computer import ONBOARD_GROUPS, OnboardComputer
 
@@ -79,6 +79,8 @@ class OnboardProcess:
         self.recorder: McapRecorder | None = None
         try:
             self.session = open_realtime_session(listen=zenoh_listen, connect=zenoh_connect, mode=zenoh_mode)
+            # Before the clock: its zero is only CLOCK_LEAD_S away once made.
+            self.zenoh_warm_up_ms = round(warm_up_large_puts() * 1e3, 1)
             # Zero (the first release) at least 1 s away: the computer is built meanwhile, on negative time.
             self.clock = RealtimeClock.aligned(phase_us, lead_s=CLOCK_LEAD_S)
             transport: Transport = ZenohTransport(self.session)
@@ -147,7 +149,8 @@ class OnboardProcess:
             "mode": "realtime", "priority": self.priority, "cpu_wakeup_latency": self.cpu_wakeup_latency,
             "process": "onboard", "scenario": self.scenario.name, "agv": self.agv_id,
             "can": self.can_spec, "ended_by": self.ended_by, "wall_time_s": sched["wall_s"],
-            "warm_up_ms": self.warm_up_ms, "can_frames_flushed_at_start": self.frames_flushed,
+            "warm_up_ms": self.warm_up_ms, "zenoh_warm_up_ms": self.zenoh_warm_up_ms,
+            "can_frames_flushed_at_start": self.frames_flushed,
             "deadline_overruns": agv["deadline_overruns"],
             "agvs": {self.agv_id: agv},
             "timing": {"onboard_rate_groups": {self.agv_id: c.timing_summary()}, "realtime_scheduler": sched,

@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import socket
 import threading
+import time
 from collections import deque
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -59,6 +60,35 @@ def session_config(listen: Sequence[str] = (), connect: Sequence[str] = (), mode
 
 def open_session(listen: Sequence[str] = (), connect: Sequence[str] = (), mode: str = "peer") -> zenoh.Session:
     return zenoh.open(session_config(listen, connect, mode))
+
+
+# zenoh-python charges one put per process ~5 ms of CPU on the caller's thread: about the second put of a
+# new payload of 3.5 kB or more that goes out to a remote subscriber (bench/zenoh_large_put.py; below that
+# size, or to no subscriber, or through a local one, nothing). A real-time process pays it here, before
+# its deadlines, over a throwaway pair of loopback sessions that no peer of its own ever sees.
+WARM_UP_PAYLOAD_B = 8_000
+WARM_UP_PUTS = 3
+WARM_UP_SUBSCRIBE_S = 0.2  # the subscription reaches the publisher's routing
+WARM_UP_GAP_S = 0.03  # back-to-back puts do not all take the slow path: spaced as a vehicle's messages are
+
+
+def warm_up_large_puts() -> float:
+    """Pay zenoh-python's one-off large-put cost now (see WARM_UP_PAYLOAD_B). Returns the seconds taken."""
+    start = time.perf_counter()
+    endpoint = free_loopback_endpoint()
+    sender = open_session(listen=[endpoint])
+    receiver = open_session(connect=[endpoint])
+    try:
+        receiver.declare_subscriber("agv-stack/warm-up", lambda _sample: None)
+        publisher = sender.declare_publisher("agv-stack/warm-up")
+        time.sleep(WARM_UP_SUBSCRIBE_S)
+        for i in range(WARM_UP_PUTS):
+            publisher.put(bytes([i]) * WARM_UP_PAYLOAD_B)  # a new object each time: one put again does not
+            time.sleep(WARM_UP_GAP_S)
+    finally:
+        sender.close()  # type: ignore[no-untyped-call]  # untyped in zenoh's stub
+        receiver.close()  # type: ignore[no-untyped-call]
+    return time.perf_counter() - start
 
 
 class SendQueueFullError(RuntimeError):

@@ -16,6 +16,7 @@ from interfaces.zenoh_transport import (
     ZenohTransport,
     free_loopback_endpoint,
     open_session,
+    warm_up_large_puts,
 )
 
 KEY = "test/sender/agv1/state"
@@ -149,3 +150,24 @@ def test_a_put_on_a_closed_session_is_counted_not_raised_on_the_thread() -> None
     assert sender.stats.sent == 0
     assert isinstance(sender.first_error, zenoh.ZError)
     sender.close()
+
+
+def test_the_large_put_warm_up_keeps_to_itself_and_leaves_the_process_able_to_talk() -> None:
+    """It opens and closes its own loopback pair (what it saves, ~5 ms on a put, is bench/zenoh_large_put.py's
+    to show, not a unit test's); a session made after it delivers as before."""
+    seconds = warm_up_large_puts()
+    assert 0.2 <= seconds < 5.0
+    endpoint = free_loopback_endpoint()
+    a, b = open_session(listen=[endpoint]), open_session(connect=[endpoint])
+    try:
+        got: list[bytes] = []
+        b.declare_subscriber(KEY, lambda sample: got.append(sample.payload.to_bytes()))
+        publisher = a.declare_publisher(KEY)
+        deadline = time.monotonic() + 5.0
+        while not got and time.monotonic() < deadline:
+            publisher.put(b"x" * 8_000)
+            time.sleep(0.05)
+        assert got and got[0] == b"x" * 8_000
+    finally:
+        a.close()  # type: ignore[no-untyped-call]
+        b.close()  # type: ignore[no-untyped-call]
