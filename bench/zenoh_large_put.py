@@ -25,7 +25,7 @@ import subprocess
 import sys
 import time
 
-from interfaces.zenoh_transport import free_loopback_endpoint, open_session, warm_up_large_puts
+from interfaces.zenoh_transport import loopback_pair, warm_up_large_puts
 from tools.benchmarks_md import write_section
 
 PUTS = 40
@@ -36,10 +36,7 @@ ROWS = ((2500, False), (3500, False), (8000, False), (20000, False), (8000, True
 
 def trial(size_b: int) -> list[float]:
     """The CPU time (us) of each of PUTS puts of `size_b` bytes to a subscribed peer, fresh sessions."""
-    endpoint = free_loopback_endpoint()
-    publisher_session = open_session(listen=[endpoint])
-    subscriber_session = open_session(connect=[endpoint])
-    try:
+    with loopback_pair() as (publisher_session, subscriber_session):
         subscriber_session.declare_subscriber("bench/state", lambda _sample: None)
         publisher = publisher_session.declare_publisher("bench/state")
         time.sleep(0.3)  # the subscription reaches the publisher's routing
@@ -50,9 +47,6 @@ def trial(size_b: int) -> list[float]:
             publisher.put(payload)
             cpu_us.append((time.thread_time_ns() - start) / 1e3)
             time.sleep(PERIOD_S)
-    finally:
-        publisher_session.close()  # type: ignore[no-untyped-call]  # untyped in zenoh's stub
-        subscriber_session.close()  # type: ignore[no-untyped-call]
     return cpu_us
 
 

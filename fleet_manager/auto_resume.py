@@ -116,7 +116,7 @@ class AutoResume:
 
     def update(self, vehicle: str, state: State | None, now_us: int) -> tuple[Verdict, bool]:
         """(verdict, send a resume now) for `vehicle` as its last `state` shows it."""
-        fatal = [] if state is None else [e for e in state.errors if e.error_level == ErrorLevel.FATAL]
+        fatal = state is not None and any(e.error_level == ErrorLevel.FATAL for e in state.errors)
         episode = self._episodes.get(vehicle)
         if not fatal:
             if episode is not None:

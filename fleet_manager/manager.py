@@ -377,15 +377,13 @@ class FleetManager:
         policy = self.auto_resume
         if policy is None:
             return
-        before = dataclasses.replace(policy.stats)
         for view in self.tracker.vehicles():
             serial = view.serial_number
             verdict, send = policy.update(serial, view.last_state, now_us)
             if verdict is Verdict.RESUMING:
-                if serial not in self._resuming:
+                if serial not in self._resuming and view.last_state is not None:  # RESUMING: a FATAL state
                     log.warning("vehicle %s: FATAL %s; the fleet resumes it (auto_resume)", serial,
-                                ", ".join(sorted(e.error_type for e in view.last_state.errors)) if view.last_state
-                                else "")
+                                ", ".join(sorted(e.error_type for e in view.last_state.errors)))
                 self._resuming.add(serial)
                 if send and view.is_connected:
                     header_id = self._next_header_id(serial, Topic.INSTANT_ACTIONS)
@@ -396,9 +394,9 @@ class FleetManager:
                 elif serial in self._resuming:
                     log.info("vehicle %s: healthy again after auto_resume", serial)
                 self._resuming.discard(serial)
-        self.stats["auto_resumes_sent"] += policy.stats.sent - before.sent
-        self.stats["auto_resume_recoveries"] += policy.stats.recovered - before.recovered
-        self.stats["auto_resume_give_ups"] += policy.stats.given_up - before.given_up
+        self.stats["auto_resumes_sent"] = policy.stats.sent
+        self.stats["auto_resume_recoveries"] = policy.stats.recovered
+        self.stats["auto_resume_give_ups"] = policy.stats.given_up
 
     def _decode(self, topic: Topic, received: Received) -> State | Connection | None:
         try:

@@ -72,22 +72,31 @@ WARM_UP_SUBSCRIBE_S = 0.2  # the subscription reaches the publisher's routing
 WARM_UP_GAP_S = 0.03  # back-to-back puts do not all take the slow path: spaced as a vehicle's messages are
 
 
+@contextmanager
+def loopback_pair() -> Iterator[tuple[zenoh.Session, zenoh.Session]]:
+    """Two peer sessions on a free loopback port, (listening, connected to it), closed on exit."""
+    endpoint = free_loopback_endpoint()
+    listening = open_session(listen=[endpoint])
+    try:
+        connected = open_session(connect=[endpoint])
+        try:
+            yield listening, connected
+        finally:
+            connected.close()  # type: ignore[no-untyped-call]  # untyped in zenoh's stub
+    finally:
+        listening.close()  # type: ignore[no-untyped-call]
+
+
 def warm_up_large_puts() -> float:
     """Pay zenoh-python's one-off large-put cost now (see WARM_UP_PAYLOAD_B). Returns the seconds taken."""
     start = time.perf_counter()
-    endpoint = free_loopback_endpoint()
-    sender = open_session(listen=[endpoint])
-    receiver = open_session(connect=[endpoint])
-    try:
+    with loopback_pair() as (sender, receiver):
         receiver.declare_subscriber("agv-stack/warm-up", lambda _sample: None)
         publisher = sender.declare_publisher("agv-stack/warm-up")
         time.sleep(WARM_UP_SUBSCRIBE_S)
         for i in range(WARM_UP_PUTS):
             publisher.put(bytes([i]) * WARM_UP_PAYLOAD_B)  # a new object each time: one put again does not
             time.sleep(WARM_UP_GAP_S)
-    finally:
-        sender.close()  # type: ignore[no-untyped-call]  # untyped in zenoh's stub
-        receiver.close()  # type: ignore[no-untyped-call]
     return time.perf_counter() - start
 
 

@@ -443,7 +443,7 @@ class OnboardComputer:
         for message in inbound.instant_actions:
             self._instant_actions(message, now_us)
         phases.mark("orders_and_actions")
-        self._publish(now_us, phases)
+        self._publish(now_us)
         phases.end(now_us)
 
     def _record_route(self, order: Order) -> None:
@@ -516,7 +516,8 @@ class OnboardComputer:
         return [*self.executor.order_errors, *self._link_errors, *self.supervisor.errors(),
                 *self._marker_errors]
 
-    def _publish(self, now_us: int, phases: PhaseTimer) -> None:
+    def _publish(self, now_us: int) -> None:
+        phases = self.fleet_link_phases  # its marks continue fleet_link's
         errors = self.errors()
         due = (
             self._last_state_us is None

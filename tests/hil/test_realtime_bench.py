@@ -156,21 +156,30 @@ def _a_stall_explains(run: Path, errors: list[str]) -> bool:
     return max(largest, default=0.0) >= STALL_EXPLAINS_DRIVE_FAULT_MS
 
 
-def _three_processes(tmp_path: Path, navigation: str) -> list[dict[str, object]]:
+def _three_processes(tmp_path: Path, navigation: str, *, duration_s: float = ONBOARD_S, auto_resume: bool = False,
+                     plant_stall: tuple[float, float] | None = None) -> list[dict[str, object]]:
+    """Fleet, plant and onboard for `duration_s`; with `plant_stall` (after_s, for_s) the plant process is
+    stopped (SIGSTOP) `for_s` long, `after_s` after the onboard process was launched."""
     scenario = tmp_path / "scenario.yaml"
     scenario.write_text(SCENARIO + ("" if navigation == "follower" else
                                     "  navigation: {mode: policy, weights: nav_sac_residual, budget_ms: 100}\n"))
     fleet_ep = free_loopback_endpoint()
     can = f"agv_tcp:127.0.0.1:{_free_port()}"
     with _processes() as procs:
-        procs.append(fleet := _agv("fleet", "serve", "--config", str(_fleet_config(tmp_path, [fleet_ep], [])),
+        procs.append(fleet := _agv("fleet", "serve", "--config",
+                                   str(_fleet_config(tmp_path, [fleet_ep], [], auto_resume=auto_resume)),
                                    log=tmp_path / "fleet.log"))
         procs.append(plant := _agv("plant", "serve", "--scenario", str(scenario), "--can", can, "--fleet", fleet_ep,
                                    *RT, "--summary", str(tmp_path / "plant.json"), log=tmp_path / "plant.log"))
         onboard = _agv("onboard", "run", "--can", can, "--zenoh", fleet_ep, "--agv-id", "agv1", "--scenario",
-                       str(scenario), "--duration-s", str(ONBOARD_S), *RT, "--summary", str(tmp_path / "onboard.json"),
+                       str(scenario), "--duration-s", str(duration_s), *RT, "--summary", str(tmp_path / "onboard.json"),
                        log=tmp_path / "onboard.log")
         procs.append(onboard)
+        if plant_stall is not None:
+            time.sleep(plant_stall[0])
+            plant.send_signal(signal.SIGSTOP)
+            time.sleep(plant_stall[1])
+            plant.send_signal(signal.SIGCONT)
         tasks = _watch_tasks(fleet_ep, onboard, tmp_path)
         assert _stop(plant) == 0
         assert _stop(fleet) == 0
@@ -194,7 +203,8 @@ def test_a_stalled_plant_faults_the_vehicle_the_fleet_resumes_it_and_it_drives_o
     for attempt in range(2):
         run = tmp_path / f"attempt{attempt}"
         run.mkdir()
-        _stalled_plant_run(run)
+        _three_processes(run, "follower", duration_s=STALLED_RUN_S, auto_resume=True,
+                         plant_stall=(STALL_AFTER_LAUNCH_S, STALL_S))
         agv = json.loads((run / "onboard.json").read_text())["agvs"]["agv1"]
         trips = [t for t, name, how in agv["supervisor_events"] if how == "trip" and name == "drive"]
         if attempt == 0 and trips and trips[-1] > STALLED_RUN_S - 3.0:
@@ -220,31 +230,6 @@ def test_a_stalled_plant_faults_the_vehicle_the_fleet_resumes_it_and_it_drives_o
     after = [(x, y) for t, x, y, _ in plant["trajectories"]["agv1"] if t >= stall["t_s"] + 3.0]
     drove_m = sum(math.dist(a, b) for a, b in itertools.pairwise(after))
     assert drove_m > 2.0, (drove_m, events)
-
-
-def _stalled_plant_run(tmp_path: Path) -> None:
-    """One run with the plant process stopped for STALL_S while the vehicle drives."""
-    scenario = tmp_path / "scenario.yaml"
-    scenario.write_text(SCENARIO)
-    fleet_ep = free_loopback_endpoint()
-    can = f"agv_tcp:127.0.0.1:{_free_port()}"
-    with _processes() as procs:
-        procs.append(fleet := _agv("fleet", "serve", "--config",
-                                   str(_fleet_config(tmp_path, [fleet_ep], [], auto_resume=True)),
-                                   log=tmp_path / "fleet.log"))
-        procs.append(plant := _agv("plant", "serve", "--scenario", str(scenario), "--can", can, "--fleet", fleet_ep,
-                                   *RT, "--summary", str(tmp_path / "plant.json"), log=tmp_path / "plant.log"))
-        onboard = _agv("onboard", "run", "--can", can, "--zenoh", fleet_ep, "--agv-id", "agv1", "--scenario",
-                       str(scenario), "--duration-s", str(STALLED_RUN_S), *RT,
-                       "--summary", str(tmp_path / "onboard.json"), log=tmp_path / "onboard.log")
-        procs.append(onboard)
-        time.sleep(STALL_AFTER_LAUNCH_S)
-        plant.send_signal(signal.SIGSTOP)
-        time.sleep(STALL_S)
-        plant.send_signal(signal.SIGCONT)
-        _watch_tasks(fleet_ep, onboard, tmp_path)
-        assert _stop(plant) == 0
-        assert _stop(fleet) == 0
 
 
 @pytest.mark.slow

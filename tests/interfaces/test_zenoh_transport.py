@@ -15,6 +15,7 @@ from interfaces.zenoh_transport import (
     SendQueueFullError,
     ZenohTransport,
     free_loopback_endpoint,
+    loopback_pair,
     open_session,
     warm_up_large_puts,
 )
@@ -157,9 +158,7 @@ def test_the_large_put_warm_up_keeps_to_itself_and_leaves_the_process_able_to_ta
     to show, not a unit test's); a session made after it delivers as before."""
     seconds = warm_up_large_puts()
     assert 0.2 <= seconds < 5.0
-    endpoint = free_loopback_endpoint()
-    a, b = open_session(listen=[endpoint]), open_session(connect=[endpoint])
-    try:
+    with loopback_pair() as (a, b):
         got: list[bytes] = []
         b.declare_subscriber(KEY, lambda sample: got.append(sample.payload.to_bytes()))
         publisher = a.declare_publisher(KEY)
@@ -168,6 +167,3 @@ def test_the_large_put_warm_up_keeps_to_itself_and_leaves_the_process_able_to_ta
             publisher.put(b"x" * 8_000)
             time.sleep(0.05)
         assert got and got[0] == b"x" * 8_000
-    finally:
-        a.close()  # type: ignore[no-untyped-call]
-        b.close()  # type: ignore[no-untyped-call]
